@@ -1,0 +1,1 @@
+"""trajpred: intention-aware trajectory prediction. `app.core` is the numpy-only shared core."""

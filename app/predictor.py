@@ -1,0 +1,130 @@
+"""The dual-LSTM predictor on ONNX Runtime: histories in, intention probabilities and modes out.
+
+No web framework here: the REST and WebSocket handlers, the benchmark's and the evaluation's
+callers all go through `Predictor.predict`. The order inside is the paper's: the intention
+network first, then each intention's target lane through the core, then the trajectory network
+once per intention (one batch of 3 N), then positions by eq. 9-11.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from app.core import contract, features, kinematics, road
+from app.core.manifest import load_manifest
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """Predictions for N tracks; H = HORIZON_STEPS, modes in INTENTIONS order."""
+
+    probabilities: np.ndarray  # (N, 3) intention probabilities, rows sum to 1
+    mode_x: np.ndarray  # (N, 3, H) m, lateral position of each intention's trajectory
+    mode_y: np.ndarray  # (N, 3, H) m, longitudinal position
+    time_s: np.ndarray  # (H,) s after the last observed step
+
+    @property
+    def best(self) -> np.ndarray:
+        """(N,) index of the most probable intention, whose mode is the answer."""
+        return self.probabilities.argmax(axis=1)
+
+
+def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort.SessionOptions:
+    """Thread counts set explicitly: ORT's default follows the host's cores, not a container's.
+
+    Spinning is off: with spare threads spinning, single-track calls showed p99 spikes of several
+    ms on these 2-core machines (shared/docs/anchors.md).
+    """
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = intra_op_threads
+    options.inter_op_num_threads = inter_op_threads
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    return options
+
+
+FeatureFn = Callable[[np.ndarray], np.ndarray]
+"""A network as a function: features (B, T, F) float32 -> its output tensor (see the contract)."""
+
+
+class PredictionPipeline:
+    """The paper's pipeline around two networks given as functions (ONNX Runtime sessions when
+    serving, PyTorch modules in the parity tests), so that both run the very same steps."""
+
+    def __init__(self, intention_fn: FeatureFn, trajectory_fn: FeatureFn, default_markings: np.ndarray):
+        self._intention_fn = intention_fn
+        self._trajectory_fn = trajectory_fn
+        self.default_markings = road.validate_markings(default_markings)
+        self.time_s = kinematics.longitudinal_integration(contract.HORIZON_STEPS, contract.DT_S)[0]
+
+    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None) -> Predictions:
+        """Predicts N tracks on one road.
+
+        x, y: (N, HISTORY_STEPS) m, oldest first, already validated (finite, on the road);
+        markings: (M,) m, validated; None means the model's own road.
+        """
+        markings = self.default_markings if markings is None else markings
+        tracks = features.smooth_tracks(x, y)
+        n = tracks.x.shape[0]
+        probabilities = self._intention_fn(features.intention_features(tracks, markings)).astype(np.float64)
+
+        lane = features.current_lane_of(tracks, markings)
+        intentions = np.arange(len(contract.INTENTIONS))
+        # (3, N) target centre of every (intention, track) pair; the batch is intention-major.
+        centres = road.target_centre(lane[None, :], intentions[:, None], markings)
+        batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
+        outputs = self._trajectory_fn(batch).astype(np.float64)
+        outputs = outputs.reshape(len(intentions), n, contract.HORIZON_STEPS, 2)
+
+        a_y, x_dev = outputs[..., 0], outputs[..., 1]
+        mode_y = kinematics.integrate_longitudinal(
+            np.broadcast_to(tracks.y[:, -1], (len(intentions), n)),
+            np.broadcast_to(tracks.v_y[:, -1], (len(intentions), n)),
+            a_y,
+            contract.DT_S,
+        )
+        mode_x = kinematics.lateral_positions(x_dev, centres)
+        return Predictions(
+            probabilities=probabilities,
+            mode_x=mode_x.transpose(1, 0, 2),
+            mode_y=mode_y.transpose(1, 0, 2),
+            time_s=self.time_s,
+        )
+
+
+class Predictor(PredictionPipeline):
+    """The pipeline on both ONNX sessions of one model directory. `predict` is safe to call from
+    several threads at once (ONNX Runtime sessions are); with one intra-op thread each call runs
+    on its caller's thread, so two calling threads use two cores."""
+
+    def __init__(self, model_dir: str | Path, intra_op_threads: int = 1, inter_op_threads: int = 1):
+        self.model_dir = Path(model_dir)
+        self.manifest = load_manifest(self.model_dir)
+        options = session_options(intra_op_threads, inter_op_threads)
+        files = self.manifest["files"]
+        intention = ort.InferenceSession(
+            str(self.model_dir / files["intention"]), options, providers=["CPUExecutionProvider"]
+        )
+        trajectory = ort.InferenceSession(
+            str(self.model_dir / files["trajectory"]), options, providers=["CPUExecutionProvider"]
+        )
+        super().__init__(
+            lambda f: intention.run([contract.INTENTION_OUTPUT], {contract.INTENTION_INPUT: f})[0],
+            lambda f: trajectory.run([contract.TRAJECTORY_OUTPUT], {contract.TRAJECTORY_INPUT: f})[0],
+            np.asarray(self.manifest["road"]["markings"], dtype=np.float64),
+        )
+
+    @property
+    def name(self) -> str:
+        return str(self.manifest["name"])
+
+    @property
+    def version(self) -> str:
+        return str(self.manifest["version"])

@@ -1,0 +1,56 @@
+"""`trajpred train`: windows from NGSIM files, both networks and the ablation, ONNX export,
+evaluation on the held-out vehicles, all into one model directory."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+DEFAULT_OUT = "model_store/dual_lstm/1"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--data", nargs="+", required=True, help="NGSIM-format files (real or from `trajpred synth`)"
+    )
+    parser.add_argument(
+        "--out", default=DEFAULT_OUT, help=f"model directory <store>/<name>/<version> (default {DEFAULT_OUT})"
+    )
+    parser.add_argument(
+        "--road", default=None, help="road of every file: i80 or us101 (default: from each file name)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the split and of training")
+    parser.add_argument("--max-epochs", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument(
+        "--anticipation-s",
+        type=float,
+        default=None,
+        help="label a window this long before a crossing as that change",
+    )
+    parser.add_argument("--minutes-per-network", type=float, default=None, help="wall-clock cap per network")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
+    parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
+
+
+def run(args: argparse.Namespace) -> int:
+    from training.pipeline import train_and_export
+
+    overrides = {
+        key: getattr(args, key)
+        for key in ("max_epochs", "batch_size", "threads")
+        if getattr(args, key) is not None
+    }
+    if args.minutes_per_network is not None:
+        overrides["max_minutes_per_network"] = args.minutes_per_network
+    train_and_export(
+        data=args.data,
+        out_dir=args.out,
+        road=args.road,
+        seed=args.seed,
+        anticipation_s=args.anticipation_s,
+        train_overrides=overrides,
+        evaluate=not args.no_evaluate,
+        command="trajpred train " + " ".join(sys.argv[2:]),
+    )
+    return 0

@@ -1,0 +1,111 @@
+"""`trajpred dataset`: NGSIM files -> labelled, split windows and their statistics.
+
+Writes into --out, each file atomically (temporary file, then os.replace):
+  windows_{train,val,test}.npz        stride windows (WindowSet.save), split by vehicle
+  event_windows_{train,val,test}.npz  windows at every step of the 5 s before each crossing, same
+                                      vehicles per split, for the anticipation metric
+  events.json                         the lane changes; event_id in the windows indexes this list
+  stats.json                          dataset_statistics(), written last: its presence means the
+                                      directory is complete
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declares the subcommand's options (argparse only: importing this module is cheap)."""
+    parser.add_argument("--data", nargs="+", required=True, metavar="PATH", help="NGSIM trajectory files")
+    parser.add_argument("--road", default=None, help="i80 or us101 (default: guessed from each file's name)")
+    parser.add_argument(
+        "--anticipation-s",
+        type=float,
+        default=3.0,
+        help="a window ending this many seconds or less before a lane-marking crossing carries the change",
+    )
+    parser.add_argument("--stride-steps", type=int, default=10, help="steps between windows (10 = 1 s)")
+    parser.add_argument(
+        "--fractions",
+        type=float,
+        nargs=3,
+        default=(0.7, 0.1, 0.2),
+        metavar=("TRAIN", "VAL", "TEST"),
+        help="vehicle fractions of the splits",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the split by vehicle")
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    """Reads, labels, windows, splits and saves; prints the statistics. Returns the exit code."""
+    from dataclasses import asdict
+
+    from app.core.contract import INTENTIONS
+    from training.data.labels import find_all_lane_changes
+    from training.data.ngsim import read_ngsim
+    from training.data.roads import road_named
+    from training.data.stats import dataset_statistics, format_statistics
+    from training.data.windows import (
+        WindowConfig,
+        build_event_windows,
+        build_windows,
+        split_by_vehicle,
+        split_like,
+    )
+
+    try:
+        config = WindowConfig(stride_steps=args.stride_steps, anticipation_s=args.anticipation_s)
+        road = road_named(args.road) if args.road else None  # None: the reader picks by file name
+        recordings = [read_ngsim(path, road=road) for path in args.data]
+        events = find_all_lane_changes(recordings, config.labels)
+        windows = build_windows(recordings, config, events)
+        splits = split_by_vehicle(windows, fractions=args.fractions, seed=args.seed)
+        event_splits = split_like(build_event_windows(recordings, events, config), splits)
+    except (OSError, ValueError) as exc:  # the reader's and the road's errors name file and cause
+        print(f"trajpred dataset: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    for name, part in splits.items():
+        part.meta.update(split=name, seed=args.seed, fractions=list(args.fractions))
+        part.save(out / f"windows_{name}.npz")
+    for name, part in event_splits.items():
+        part.meta.update(split=name, seed=args.seed, fractions=list(args.fractions))
+        part.save(out / f"event_windows_{name}.npz")
+    event_rows = []
+    for i, e in enumerate(events):
+        first_frame = recordings[e.recording_index].tracks[e.track_index].first_frame
+        event_rows.append(
+            {
+                "event_id": i,
+                **asdict(e),
+                "direction_name": INTENTIONS[e.direction],
+                "crossing_frame": first_frame + e.crossing_index,
+            }
+        )
+    _write_text_atomic(out / "events.json", json.dumps(event_rows, indent=1) + "\n")
+    stats = dataset_statistics(recordings, splits, events)
+    stats["event_windows"] = {name: len(part) for name, part in event_splits.items()}
+    stats["config"] = {**asdict(config), "seed": args.seed, "fractions": list(args.fractions)}
+    _write_text_atomic(out / "stats.json", json.dumps(stats, indent=2) + "\n")
+    print(format_statistics(stats))
+    print(f"written to {out}")
+    return 0

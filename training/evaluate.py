@@ -1,0 +1,151 @@
+"""Evaluation of an exported model against the baselines, on the same held-out windows.
+
+The model is evaluated as it ships: its ONNX files through app.predictor, the code the service
+runs. Every method sees the same windows; RMSE at 1..5 s per method, intention classification,
+and lane-change anticipation on windows ending every 0.1 s before each crossing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from app.core import contract
+from app.predictor import PredictionPipeline, Predictions, Predictor, session_options
+from training import baselines, metrics
+
+CHUNK = 4096  # windows per predictor call: bounded memory, batches large enough to be fast
+
+
+def predict_windows(pipeline: PredictionPipeline, windows) -> Predictions:
+    """Runs the pipeline over every window of a WindowSet, road by road, in chunks."""
+    n = len(windows)
+    probabilities = np.empty((n, len(contract.INTENTIONS)))
+    mode_x = np.empty((n, len(contract.INTENTIONS), contract.HORIZON_STEPS))
+    mode_y = np.empty_like(mode_x)
+    for road_index, markings in enumerate(windows.roads):
+        rows = np.flatnonzero(windows.road_index == road_index)
+        for start in range(0, rows.size, CHUNK):
+            idx = rows[start : start + CHUNK]
+            out = pipeline.predict(
+                windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float)
+            )
+            probabilities[idx], mode_x[idx], mode_y[idx] = out.probabilities, out.mode_x, out.mode_y
+    return Predictions(probabilities, mode_x, mode_y, pipeline.time_s)
+
+
+def no_intention_pipeline(predictor: Predictor) -> PredictionPipeline | None:
+    """The 'one LSTM, no intention' ablation as a pipeline: its keep mode is the ablation.
+
+    With the intention fixed to keep, the pipeline's keep mode takes features relative to the
+    current lane and places x_dev on its centre: exactly how the ablation was trained.
+    """
+    file_name = predictor.manifest.get("ablations", {}).get("no_intention")
+    if not file_name:
+        return None
+    session = ort.InferenceSession(
+        str(predictor.model_dir / file_name), session_options(), providers=["CPUExecutionProvider"]
+    )
+    keep_only = np.eye(len(contract.INTENTIONS), dtype=np.float32)[contract.KEEP]
+    return PredictionPipeline(
+        lambda f: np.broadcast_to(keep_only, (f.shape[0], len(keep_only))),
+        lambda f: session.run([contract.TRAJECTORY_OUTPUT], {contract.TRAJECTORY_INPUT: f})[0],
+        predictor.default_markings,
+    )
+
+
+def best_mode(predictions: Predictions) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y), each (N, H) m: the trajectory of each window's most probable intention."""
+    rows = np.arange(predictions.probabilities.shape[0])
+    best = predictions.best
+    return predictions.mode_x[rows, best], predictions.mode_y[rows, best]
+
+
+def anticipation_series(predictions: Predictions, event_windows, events) -> list[dict]:
+    """Per lane-change event: time before crossing (K,) s, decreasing, and P(correct) (K,).
+
+    The correct intention of a window is the one whose target lane is the lane the vehicle
+    changes to: the change's direction while the vehicle is still observed in its old lane, and
+    keep once its smoothed position is already in the new one (the last instants before the
+    crossing, where the smoothing leads the raw crossing time).
+    """
+    series = []
+    for event_id in np.unique(event_windows.event_id[event_windows.event_id >= 0]):
+        event = events[int(event_id)]
+        rows = np.flatnonzero(event_windows.event_id == event_id)
+        before = event_windows.time_to_crossing_s[rows]
+        order = np.argsort(-before)
+        rows, before = rows[order], before[order]
+        correct = np.where(event_windows.current_lane[rows] == event.to_lane, contract.KEEP, event.direction)
+        series.append(
+            {
+                "event_id": int(event_id),
+                "direction": contract.INTENTIONS[event.direction],
+                "time_before_crossing_s": before,
+                "probability": predictions.probabilities[rows, correct],
+            }
+        )
+    return series
+
+
+def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tuple[dict, dict]:
+    """Metrics of the model and every baseline on test_windows; anticipation on event_windows,
+    whose event_id indexes into events (training.data.labels.LaneChangeEvent).
+
+    Returns (metrics, artefacts): metrics as written to metrics.json (one key per method with
+    rmse_lon_m / rmse_lat_m / rmse_m at 1..5 s, then intention, anticipation, counts), and
+    artefacts, the arrays the plots need.
+    """
+    predictor = Predictor(model_dir)
+    predictions = predict_windows(predictor, test_windows)
+    truth = (test_windows.x_fut, test_windows.y_fut)
+    model_x, model_y = best_mode(predictions)
+    trajectories = {"model": (model_x, model_y)}
+    for name, method in (
+        ("constant_velocity", baselines.constant_velocity),
+        ("constant_acceleration", baselines.constant_acceleration),
+        ("kalman", baselines.kalman),
+    ):
+        trajectories[name] = method(test_windows.x_hist, test_windows.y_hist)
+    ablation = no_intention_pipeline(predictor)
+    if ablation is not None:
+        ablated = predict_windows(ablation, test_windows)
+        trajectories["no_intention"] = (ablated.mode_x[:, contract.KEEP], ablated.mode_y[:, contract.KEEP])
+    methods = {name: metrics.rmse_per_horizon(px, py, *truth) for name, (px, py) in trajectories.items()}
+
+    event_predictions = predict_windows(predictor, event_windows)
+    series = anticipation_series(event_predictions, event_windows, events)
+    result = {
+        **methods,
+        "intention": metrics.classification_report(test_windows.intention, predictions.best),
+        "anticipation": metrics.anticipation(
+            [(s["time_before_crossing_s"], s["probability"]) for s in series]
+        ),
+        "counts": {
+            "windows": int(len(test_windows)),
+            "windows_per_class": {
+                name: int(np.sum(test_windows.intention == i)) for i, name in enumerate(contract.INTENTIONS)
+            },
+            "events": len(series),
+            "events_left": sum(s["direction"] == "left" for s in series),
+            "events_right": sum(s["direction"] == "right" for s in series),
+            "event_windows": int(len(event_windows)),
+        },
+    }
+    artefacts = {
+        "predictions": predictions,
+        "series": series,
+        "trajectories": trajectories,
+        "methods": methods,
+    }
+    return result, artefacts
+
+
+def write_metrics(path: Path, result: dict) -> None:
+    """metrics.json, atomically."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(path)

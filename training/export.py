@@ -1,0 +1,127 @@
+"""Export both networks to ONNX, prove parity with PyTorch, and write the model directory.
+
+The directory `model_store/<name>/<version>/` is written to a temporary sibling first and renamed
+into place only once both graphs pass the parity check and the manifest is complete, so a failed
+export never leaves a half-written model that the service could load.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+
+from app.core import contract
+from app.core.manifest import INTENTION_FILE, MANIFEST_FILE, TRAJECTORY_FILE, load_manifest
+
+PARITY_ATOL = 1e-4
+"""Largest allowed difference between PyTorch and ONNX Runtime outputs (probabilities, m/s^2, m)."""
+
+
+class ExportError(RuntimeError):
+    """An exported graph disagrees with its PyTorch module, or the directory cannot be written."""
+
+
+def export_onnx(module: torch.nn.Module, path: Path, input_name: str, output_name: str) -> None:
+    """Writes `module` as ONNX with a dynamic batch axis on its input and output."""
+    module = module.eval()
+    example = torch.zeros(2, contract.HISTORY_STEPS, contract.N_FEATURES)
+    with warnings.catch_warnings():
+        # The TorchScript exporter warns about its own future; it still makes a single fused
+        # LSTM node, which ONNX Runtime runs fastest.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            module,
+            (example,),
+            str(path),
+            input_names=[input_name],
+            output_names=[output_name],
+            dynamic_axes={input_name: {0: "batch"}, output_name: {0: "batch"}},
+            opset_version=17,
+            dynamo=False,
+        )
+
+
+def parity_error(module: torch.nn.Module, path: Path, inputs: np.ndarray, input_name: str) -> float:
+    """Largest absolute difference between PyTorch and ONNX Runtime on inputs (B, T, F)."""
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    onnx_out = session.run(None, {input_name: inputs.astype(np.float32)})[0]
+    with torch.no_grad():
+        torch_out = module.eval()(torch.from_numpy(inputs.astype(np.float32))).numpy()
+    if onnx_out.shape != torch_out.shape:
+        raise ExportError(f"{path.name}: ONNX output shape {onnx_out.shape} != PyTorch {torch_out.shape}")
+    return float(np.max(np.abs(onnx_out - torch_out)))
+
+
+def write_model_dir(
+    out_dir: str | Path,
+    intention_net: torch.nn.Module,
+    trajectory_net: torch.nn.Module,
+    manifest: dict,
+    parity_inputs: np.ndarray,
+    ablations: dict[str, torch.nn.Module] | None = None,
+) -> Path:
+    """Exports both networks into out_dir with their manifest; replaces an existing out_dir.
+
+    manifest: every field except contract, files and parity, which are filled in here.
+    parity_inputs: (B, T, F) real feature windows (several batch sizes are checked from them).
+    ablations: trajectory-shaped networks kept for evaluation only (the service ignores them),
+    written as ablation_<name>.onnx and listed in the manifest.
+    """
+    ablations = ablations or {}
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        parity = {}
+        traj_names = (contract.TRAJECTORY_INPUT, contract.TRAJECTORY_OUTPUT)
+        networks = [
+            ("intention", intention_net, INTENTION_FILE, contract.INTENTION_INPUT, contract.INTENTION_OUTPUT),
+            ("trajectory", trajectory_net, TRAJECTORY_FILE, *traj_names),
+        ] + [(name, module, f"ablation_{name}.onnx", *traj_names) for name, module in ablations.items()]
+        for role, module, file_name, in_name, out_name in networks:
+            path = staging / file_name
+            export_onnx(module, path, in_name, out_name)
+            # Batch sizes other than the export's prove the batch axis really is dynamic.
+            worst = max(
+                parity_error(module, path, parity_inputs[:b], in_name) for b in (1, 3, len(parity_inputs))
+            )
+            if not worst <= PARITY_ATOL:
+                raise ExportError(f"{role}: ONNX differs from PyTorch by {worst:.2e} (> {PARITY_ATOL:.0e})")
+            parity[role] = worst
+        full = dict(manifest)
+        full["contract"] = contract.contract_dict()
+        full["files"] = {"intention": INTENTION_FILE, "trajectory": TRAJECTORY_FILE}
+        full["ablations"] = {name: f"ablation_{name}.onnx" for name in ablations}
+        full["parity"] = {"max_abs_diff": parity, "atol": PARITY_ATOL, "windows": int(len(parity_inputs))}
+        (staging / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
+        load_manifest(staging)  # the service's own check, before anything is moved into place
+        if out_dir.exists():
+            retired = out_dir.with_name(f".{out_dir.name}.old")
+            shutil.rmtree(retired, ignore_errors=True)
+            out_dir.rename(retired)
+            staging.rename(out_dir)
+            shutil.rmtree(retired, ignore_errors=True)
+        else:
+            staging.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def update_manifest(model_dir: str | Path, fields: dict) -> None:
+    """Adds or replaces top-level manifest fields (e.g. metrics), atomically, and re-checks it."""
+    path = Path(model_dir) / MANIFEST_FILE
+    manifest = json.loads(path.read_text())
+    manifest.update(fields)
+    tmp = path.with_name(f".{MANIFEST_FILE}.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(path)
+    load_manifest(model_dir)

@@ -1,0 +1,179 @@
+"""Evaluation metrics: RMSE per horizon, intention classification, lane-change anticipation.
+
+Pure numpy functions returning plain dicts of floats / ints / lists, ready for metrics.json.
+Coordinates as everywhere in the project: x lateral (m, growing to the right), y longitudinal (m,
+direction of travel); future step k (0-based) lies (k + 1) * DT_S after the last observation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS
+
+HORIZONS_S: tuple[int, ...] = (1, 2, 3, 4, 5)
+"""Horizons (s) at which RMSE is reported, as in the paper's Table I."""
+
+HORIZON_INDEX: tuple[int, ...] = tuple(int(round(h / DT_S)) - 1 for h in HORIZONS_S)
+"""Future step index of each horizon: step k lies (k + 1) * DT_S ahead, so 1 s is step 9."""
+
+RECOGNITION_THRESHOLD = 0.5
+"""Probability the correct intention must exceed (strictly) to count as recognised."""
+
+
+def _positions(name: str, value, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != HORIZON_STEPS:
+        raise ValueError(f"{name} must have shape (N, {HORIZON_STEPS}), got {arr.shape}")
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} has shape {arr.shape}, expected {shape} like pred_x")
+    return arr
+
+
+def rmse_per_horizon(pred_x, pred_y, true_x, true_y) -> dict[str, list[float]]:
+    """RMSE (m) over N windows at 1..5 s ahead, longitudinal, lateral and Euclidean.
+
+    pred_x, pred_y, true_x, true_y: (N, HORIZON_STEPS) m. Returns
+    {"rmse_lon_m", "rmse_lat_m", "rmse_m"}, each a list of len(HORIZONS_S) floats:
+    lon = sqrt(mean(dy^2)), lat = sqrt(mean(dx^2)), Euclidean = sqrt(mean(dx^2 + dy^2)), so
+    rmse_m^2 = rmse_lon_m^2 + rmse_lat_m^2. The mean is over windows at one step (not over steps
+    up to it), the convention of the paper and of the NGSIM literature.
+    """
+    px = _positions("pred_x", pred_x)
+    shape = px.shape
+    py, tx, ty = (
+        _positions(n, v, shape) for n, v in (("pred_y", pred_y), ("true_x", true_x), ("true_y", true_y))
+    )
+    if shape[0] == 0:
+        raise ValueError("need at least one window to compute an RMSE")
+    idx = list(HORIZON_INDEX)
+    dx2 = (px[:, idx] - tx[:, idx]) ** 2
+    dy2 = (py[:, idx] - ty[:, idx]) ** 2
+    return {
+        "rmse_lon_m": np.sqrt(dy2.mean(axis=0)).tolist(),
+        "rmse_lat_m": np.sqrt(dx2.mean(axis=0)).tolist(),
+        "rmse_m": np.sqrt((dx2 + dy2).mean(axis=0)).tolist(),
+    }
+
+
+def _class_indices(name: str, labels, classes: Sequence[str]) -> np.ndarray:
+    arr = np.asarray(labels)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be a flat sequence of labels, got shape {arr.shape}")
+    if arr.dtype.kind in "US" or arr.dtype == object:
+        lookup = {c: i for i, c in enumerate(classes)}
+        unknown = sorted({str(v) for v in arr.tolist()} - set(lookup))
+        if unknown:
+            raise ValueError(f"{name} holds labels {unknown} not among the classes {list(classes)}")
+        return np.array([lookup[v] for v in arr.tolist()], dtype=np.int64)
+    if arr.size and arr.dtype.kind not in "iu":
+        raise ValueError(f"{name} must hold class indices (int) or class names, got dtype {arr.dtype}")
+    arr = arr.astype(np.int64)
+    if arr.size and (arr.min() < 0 or arr.max() >= len(classes)):
+        raise ValueError(f"{name} holds indices outside 0..{len(classes) - 1}")
+    return arr
+
+
+def _ratio(num: float, den: float) -> float:
+    # Undefined ratios (no prediction of a class, no example of it) count as 0.0, like
+    # scikit-learn's zero_division=0: a class the model never predicts must not look perfect.
+    return float(num / den) if den > 0 else 0.0
+
+
+def classification_report(true, pred, classes: Sequence[str] = INTENTIONS) -> dict:
+    """Accuracy, macro-F1, per-class precision / recall / F1 / support and the confusion matrix.
+
+    true, pred: (N,) class indices into `classes` (int) or class names (str). Returns
+    {"accuracy", "macro_f1", "per_class": {name: {"precision", "recall", "f1", "support"}},
+    "confusion_matrix"}: confusion_matrix[i][j] counts windows of true class i predicted as j.
+    Zero divisions give 0.0. macro_f1 is the unweighted mean of the F1 of every class in
+    `classes`, including a class absent from both `true` and `pred` (its F1 is 0.0), so the
+    score always averages the same classes.
+    """
+    t = _class_indices("true", true, classes)
+    p = _class_indices("pred", pred, classes)
+    if t.shape != p.shape:
+        raise ValueError(f"true has {t.size} labels but pred has {p.size}")
+    c = len(classes)
+    confusion = np.bincount(t * c + p, minlength=c * c).reshape(c, c)
+    per_class = {}
+    for i, name in enumerate(classes):
+        tp = float(confusion[i, i])
+        precision = _ratio(tp, confusion[:, i].sum())
+        recall = _ratio(tp, confusion[i, :].sum())
+        per_class[name] = {
+            "precision": precision,
+            "recall": recall,
+            "f1": _ratio(2 * precision * recall, precision + recall),
+            "support": int(confusion[i, :].sum()),
+        }
+    return {
+        "accuracy": _ratio(np.trace(confusion), t.size),
+        "macro_f1": float(np.mean([m["f1"] for m in per_class.values()])),
+        "per_class": per_class,
+        "confusion_matrix": confusion.tolist(),
+    }
+
+
+def anticipation_time(time_before_crossing_s, probability, threshold: float = RECOGNITION_THRESHOLD) -> float:
+    """Anticipation time (s) of one lane-change event; 0.0 when it is not recognised.
+
+    time_before_crossing_s: (K,) s, strictly decreasing, time from each prediction to the
+    marking crossing (the series runs up to the crossing, t >= 0; samples with t < 0, after the
+    crossing, are ignored). probability: (K,) probability of the event's correct intention
+    (left or right) predicted at each of those times.
+
+    Definition: take the last run of consecutive samples, ending at the latest sample at or before
+    the crossing, in which probability > threshold. The anticipation time is the time before
+    the crossing of the run's first sample: from then on the correct intention stays above the
+    threshold up to the crossing. A series that rises, dips and rises again counts from the last
+    rise. If the latest sample is not above the threshold, the event was not recognised in time
+    and gets 0.0. The time is that of a sample (no interpolation between samples): it is what a
+    system predicting every DT_S would have known. A series above the threshold from its first
+    sample gives that sample's time, a lower bound of the true anticipation.
+    """
+    t = np.asarray(time_before_crossing_s, dtype=np.float64)
+    p = np.asarray(probability, dtype=np.float64)
+    if t.ndim != 1 or t.shape != p.shape:
+        raise ValueError(f"time and probability must be (K,) of one length, got {t.shape} and {p.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+        raise ValueError("time and probability must be finite")
+    if np.any(np.diff(t) >= 0):
+        raise ValueError("time_before_crossing_s must be strictly decreasing (oldest prediction first)")
+    keep = t >= 0
+    t, p = t[keep], p[keep]
+    if t.size == 0:
+        raise ValueError("the event has no sample at or before the crossing (t >= 0)")
+    below = np.flatnonzero(p <= threshold)
+    if below.size and below[-1] == t.size - 1:
+        return 0.0
+    first_of_run = below[-1] + 1 if below.size else 0
+    return float(t[first_of_run])
+
+
+def anticipation(events: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """How long before the lane-marking crossing lane changes are recognised.
+
+    events: one (time_before_crossing_s (K,) s, probability_of_correct_intention (K,)) pair per
+    lane-change event, sampled every DT_S from about 5 s before the crossing up to it; see
+    anticipation_time for the per-event definition. Returns
+    - median_s: median anticipation time (s), unrecognised events counting as 0.0;
+    - p10_s: 10th percentile (s, linear interpolation): 90 % of events were recognised at least
+      this long before the crossing; it describes the worst tenth;
+    - recognised_before_crossing: fraction of events with an anticipation time > 0, i.e. whose
+      correct intention was above 0.5 at some sample strictly before the crossing and stayed
+      above it through the last sample;
+    - events: number of events.
+    With no events the three statistics are None (null in JSON), not a misleading 0.
+    """
+    times = np.array([anticipation_time(t, p) for t, p in events], dtype=np.float64)
+    if times.size == 0:
+        return {"median_s": None, "p10_s": None, "recognised_before_crossing": None, "events": 0}
+    return {
+        "median_s": float(np.median(times)),
+        "p10_s": float(np.percentile(times, 10)),
+        "recognised_before_crossing": float(np.mean(times > 0)),
+        "events": int(times.size),
+    }

@@ -1,0 +1,65 @@
+"""From labelled windows to network inputs and targets, through the shared core only."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.core import features, road
+from app.core.contract import HORIZON_STEPS
+
+
+@dataclass
+class NetworkInputs:
+    """Everything both networks train and evaluate on, for N windows (H = HORIZON_STEPS)."""
+
+    intention_features: np.ndarray  # (N, 50, 8) float32, x_dev from the current lane's centre
+    trajectory_features: np.ndarray  # (N, 50, 8) float32, x_dev from the true target lane's centre
+    intention: np.ndarray  # (N,) int64 true intention (KEEP / LEFT / RIGHT)
+    y0: np.ndarray  # (N,) m, smoothed longitudinal position at the last observed step
+    v0: np.ndarray  # (N,) m/s, smoothed longitudinal speed there: the anchor of eq. 9-10
+    y_rel_true: np.ndarray  # (N, H) m, true future y minus y0
+    target_centre: np.ndarray  # (N,) m, centre of the true target lane
+    keep_centre: np.ndarray  # (N,) m, centre of the current lane
+    x_dev_true: np.ndarray  # (N, H) m, true future x minus target_centre (eq. 2)
+    x_dev_keep_true: np.ndarray  # (N, H) m, true future x minus keep_centre (no-intention ablation)
+
+    def __len__(self) -> int:
+        return int(self.intention.shape[0])
+
+
+def network_inputs(windows) -> NetworkInputs:
+    """Builds NetworkInputs from a training.data.windows.WindowSet, one road at a time."""
+    n = len(windows)
+    out = {
+        "intention_features": np.empty((n, windows.x_hist.shape[1], 8), np.float32),
+        "trajectory_features": np.empty((n, windows.x_hist.shape[1], 8), np.float32),
+        "y0": np.empty(n),
+        "v0": np.empty(n),
+        "target_centre": np.empty(n),
+        "keep_centre": np.empty(n),
+    }
+    for road_index, markings in enumerate(windows.roads):
+        rows = np.flatnonzero(windows.road_index == road_index)
+        if rows.size == 0:
+            continue
+        markings = road.validate_markings(markings)
+        tracks = features.smooth_tracks(windows.x_hist[rows], windows.y_hist[rows])
+        lane = features.current_lane_of(tracks, markings)
+        centres = road.lane_centres(markings)
+        target = centres[road.target_lane(lane, windows.intention[rows], markings)]
+        out["intention_features"][rows] = features.intention_features(tracks, markings)
+        out["trajectory_features"][rows] = features.assemble_features(tracks, markings, target)
+        out["y0"][rows] = tracks.y[:, -1]
+        out["v0"][rows] = tracks.v_y[:, -1]
+        out["target_centre"][rows] = target
+        out["keep_centre"][rows] = centres[lane]
+    assert windows.x_fut.shape[1] == HORIZON_STEPS
+    return NetworkInputs(
+        intention=np.asarray(windows.intention, dtype=np.int64),
+        y_rel_true=windows.y_fut - out["y0"][:, None],
+        x_dev_true=windows.x_fut - out["target_centre"][:, None],
+        x_dev_keep_true=windows.x_fut - out["keep_centre"][:, None],
+        **out,
+    )

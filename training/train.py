@@ -1,0 +1,209 @@
+"""Training loops for the intention and trajectory networks (paper IV-B).
+
+Optimiser: Adadelta starting at learning rate 1.0 (the paper starts at 1.0 and lowers it until
+validation stops improving), halved whenever the validation loss has not improved for
+`lr_patience` epochs, with early stopping after `patience` epochs without improvement; the best
+validation state is kept. Lane changes are rare, so the intention loss weights each class by
+the inverse of its training frequency (normalised to mean 1).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS
+from app.core.kinematics import longitudinal_integration
+from training.models import IntentionNet, TrajectoryNet
+from training.prepare import NetworkInputs
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run; saved into the model's manifest."""
+
+    seed: int = 0
+    batch_size: int = 128
+    max_epochs: int = 25
+    patience: int = 4  # epochs without validation improvement before stopping
+    lr: float = 1.0
+    lr_factor: float = 0.5
+    lr_patience: int = 1
+    lateral_loss_weight: float = 4.0  # lateral errors are ~10x smaller; weight them so they count
+    class_weight_power: float = 0.5  # 1.0: inverse frequency; 0.5: its square root; 0: none
+    max_minutes_per_network: float = 12.0  # wall-clock cap per network (the default model's budget)
+    threads: int = 2
+
+
+class EpochLog:
+    """Appends one JSON line per epoch to a file and keeps the rows for the manifest."""
+
+    def __init__(self, path: Path | None):
+        self.path = path
+        self.rows: list[dict] = []
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text("")
+
+    def write(self, row: dict) -> None:
+        self.rows.append(row)
+        if self.path is not None:
+            with self.path.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+
+
+def feature_statistics(features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature mean and std (F,) over all windows and steps of (N, T, F) training features."""
+    flat = features.reshape(-1, features.shape[-1]).astype(np.float64)
+    return flat.mean(axis=0), flat.std(axis=0)
+
+
+def class_weights(labels: np.ndarray, power: float) -> np.ndarray:
+    """(3,) loss weights (inverse class frequency)**power, normalised to mean 1 over classes."""
+    counts = np.bincount(labels, minlength=len(INTENTIONS)).astype(np.float64)
+    weights = (counts.sum() / np.maximum(counts, 1.0)) ** power
+    return weights / weights.mean()
+
+
+def _batches(n: int, batch_size: int, rng: np.random.Generator | None):
+    order = rng.permutation(n) if rng is not None else np.arange(n)
+    for start in range(0, n, batch_size):
+        yield order[start : start + batch_size]
+
+
+def _fit(
+    label: str,
+    model: nn.Module,
+    loss_fn,
+    n_train: int,
+    n_val: int,
+    config: TrainConfig,
+    log: EpochLog,
+) -> dict:
+    """Generic loop: Adadelta, plateau schedule, early stopping, best state restored."""
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    optimiser = torch.optim.Adadelta(model.parameters(), lr=config.lr)
+    schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimiser, factor=config.lr_factor, patience=config.lr_patience
+    )
+    best = {"val_loss": float("inf"), "epoch": -1, "state": None}
+    started = time.monotonic()
+    for epoch in range(config.max_epochs):
+        model.train()
+        total, seen = 0.0, 0
+        bar = tqdm(
+            list(_batches(n_train, config.batch_size, rng)), desc=f"{label} epoch {epoch + 1}", leave=False
+        )
+        for idx in bar:
+            optimiser.zero_grad()
+            loss = loss_fn(idx, "train")
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            optimiser.step()
+            total += float(loss) * len(idx)
+            seen += len(idx)
+            bar.set_postfix(loss=f"{total / seen:.4f}")
+        model.eval()
+        with torch.no_grad():
+            val = sum(float(loss_fn(idx, "val")) * len(idx) for idx in _batches(n_val, 1024, None)) / n_val
+        schedule.step(val)
+        row = {
+            "network": label,
+            "epoch": epoch + 1,
+            "train_loss": total / seen,
+            "val_loss": val,
+            "lr": optimiser.param_groups[0]["lr"],
+            "elapsed_s": round(time.monotonic() - started, 1),
+        }
+        log.write(row)
+        tqdm.write(
+            f"{label} epoch {epoch + 1}: train {row['train_loss']:.4f} val {val:.4f} lr {row['lr']:.3g}"
+        )
+        if val < best["val_loss"]:
+            best = {
+                "val_loss": val,
+                "epoch": epoch + 1,
+                "state": {k: v.clone() for k, v in model.state_dict().items()},
+            }
+        elif epoch + 1 - best["epoch"] >= config.patience:
+            break
+        if time.monotonic() - started > 60 * config.max_minutes_per_network:
+            tqdm.write(f"{label}: stopping at the {config.max_minutes_per_network} min budget")
+            break
+    model.load_state_dict(best["state"])
+    model.eval()
+    return {"best_epoch": best["epoch"], "best_val_loss": best["val_loss"], "epochs_run": epoch + 1}
+
+
+def train_intention(train: NetworkInputs, val: NetworkInputs, config: TrainConfig, log: EpochLog):
+    """Trains the intention network; returns (IntentionNet, summary dict)."""
+    mean, std = feature_statistics(train.intention_features)
+    model = IntentionNet(mean, std)
+    weights = torch.as_tensor(class_weights(train.intention, config.class_weight_power), dtype=torch.float32)
+    criterion = nn.CrossEntropyLoss(weight=weights)
+    data = {
+        "train": (torch.from_numpy(train.intention_features), torch.from_numpy(train.intention)),
+        "val": (torch.from_numpy(val.intention_features), torch.from_numpy(val.intention)),
+    }
+
+    def loss_fn(idx, split):
+        features, labels = data[split]
+        return criterion(model.logits(features[idx]), labels[idx])
+
+    summary = _fit("intention", model, loss_fn, len(train), len(val), config, log)
+    summary["class_weights"] = weights.tolist()
+    return model, summary
+
+
+def train_trajectory(
+    train: NetworkInputs, val: NetworkInputs, config: TrainConfig, log: EpochLog, with_intention: bool = True
+):
+    """Trains a trajectory network; returns (TrajectoryNet, summary dict).
+
+    with_intention=True: inputs and lateral targets relative to the true target lane (the paper).
+    False: the "one LSTM, no intention" ablation, relative to the current lane.
+    The loss is on positions in metres: the predicted a_y is integrated by the core's eq. 9-10
+    matrices (as a fixed linear map), so the network is trained for the error that is reported.
+    """
+    label = "trajectory" if with_intention else "no_intention"
+    pick = (
+        (lambda d: (d.trajectory_features, d.x_dev_true))
+        if with_intention
+        else (lambda d: (d.intention_features, d.x_dev_keep_true))
+    )
+    features_train, x_dev_train = pick(train)
+    mean, std = feature_statistics(features_train)
+    last_x_dev = features_train[:, -1, 3].astype(np.float64)
+    x_scale = float(np.std(x_dev_train[:, -1] - last_x_dev))
+    model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]))
+    time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
+    time_t = torch.as_tensor(time_s, dtype=torch.float32)
+    K_t = torch.as_tensor(K, dtype=torch.float32)
+    data = {}
+    for split, d in (("train", train), ("val", val)):
+        f, x_dev = pick(d)
+        data[split] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (f, d.v0, d.y_rel_true, x_dev))
+
+    def loss_fn(idx, split):
+        features, v0, y_rel, x_dev = (a[idx] for a in data[split])
+        out = model(features)
+        y_pred = v0[:, None] * time_t + out[..., 0] @ K_t.T
+        lon = torch.mean((y_pred - y_rel) ** 2)
+        lat = torch.mean((out[..., 1] - x_dev) ** 2)
+        return lon + config.lateral_loss_weight * lat
+
+    summary = _fit(label, model, loss_fn, len(train), len(val), config, log)
+    summary["output_scale"] = model.output_scale.tolist()
+    return model, summary
+
+
+def config_dict(config: TrainConfig) -> dict:
+    return asdict(config)
