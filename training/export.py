@@ -20,6 +20,7 @@ import torch
 from app.core import contract
 from app.core.manifest import INTENTION_FILE, MANIFEST_FILE, TRAJECTORY_FILE, load_manifest
 
+PYTORCH_FILE = "pytorch_state.pt"
 PARITY_ATOL = 1e-4
 """Largest allowed difference between PyTorch and ONNX Runtime outputs (probabilities, m/s^2, m)."""
 
@@ -99,6 +100,11 @@ def write_model_dir(
         full["contract"] = contract.contract_dict()
         full["files"] = {"intention": INTENTION_FILE, "trajectory": TRAJECTORY_FILE}
         full["ablations"] = {name: f"ablation_{name}.onnx" for name in ablations}
+        # The PyTorch weights too, for offline comparison and fine-tuning; the service never reads them.
+        states = {"intention": intention_net.state_dict(), "trajectory": trajectory_net.state_dict()}
+        states.update({name: module.state_dict() for name, module in ablations.items()})
+        torch.save(states, staging / PYTORCH_FILE)
+        full["pytorch_weights"] = PYTORCH_FILE
         full["parity"] = {"max_abs_diff": parity, "atol": PARITY_ATOL, "windows": int(len(parity_inputs))}
         (staging / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
         load_manifest(staging)  # the service's own check, before anything is moved into place
@@ -125,3 +131,17 @@ def update_manifest(model_dir: str | Path, fields: dict) -> None:
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")
     tmp.replace(path)
     load_manifest(model_dir)
+
+
+def load_pytorch_networks(model_dir: str | Path) -> dict[str, torch.nn.Module]:
+    """The PyTorch modules of an exported model, by role (intention, trajectory, ablations)."""
+    from training.models import IntentionNet, TrajectoryNet
+
+    states = torch.load(Path(model_dir) / PYTORCH_FILE, weights_only=True)
+    zeros, ones = np.zeros(contract.N_FEATURES), np.ones(contract.N_FEATURES)
+    modules = {}
+    for role, state in states.items():
+        module = IntentionNet(zeros, ones) if role == "intention" else TrajectoryNet(zeros, ones, np.ones(2))
+        module.load_state_dict(state)
+        modules[role] = module.eval()
+    return modules

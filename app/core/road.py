@@ -65,7 +65,9 @@ def current_lane(x: np.ndarray, markings: np.ndarray) -> np.ndarray:
 
 def nearest_marking(x: np.ndarray, markings: np.ndarray) -> np.ndarray:
     """Lateral position (m, same shape as x) of the lane marking nearest to each x."""
-    idx = np.abs(np.asarray(x)[..., None] - markings).argmin(axis=-1)
+    # Rounded to a micrometre first: at a lane centre both markings are equally near, and
+    # without it float rounding (which differs with batch composition) would pick either.
+    idx = np.abs(np.round(np.asarray(x), 6)[..., None] - markings).argmin(axis=-1)
     return markings[idx]
 
 

@@ -1,0 +1,287 @@
+"""Micro-batching across concurrent requests and streams, on worker threads.
+
+Work waits in one bounded queue, counted in tracks. Each of N worker threads takes up to
+`max_batch_tracks` tracks, waiting at most `max_wait_s` after the oldest one arrived for the
+batch to fill (Triton's max queue delay), groups them by road (one `predict` call needs one set of
+lane markings) and runs the predictor. ONNX Runtime and numpy release the GIL while they compute,
+so two workers use both cores while the event loop keeps serving.
+
+A large request is split across batches (and so across workers); a small one shares a batch with
+others. When the queue is full, `submit` raises Overloaded at once: a 503 now is more useful to a
+driving stack than an answer that comes too late (BentoML does the same).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+
+from app.core import contract
+from app.errors import Overloaded, ShuttingDown
+from app.metrics import Metrics
+from app.predictor import Predictions
+
+logger = logging.getLogger("trajpred.batcher")
+
+T = TypeVar("T")
+PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], Predictions]
+"""Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None -> Predictions of B."""
+
+
+@dataclass(eq=False)
+class _Job:
+    """One submission: its inputs, the outputs filled in piece by piece, and where to answer."""
+
+    x: np.ndarray  # (N, HISTORY_STEPS) m
+    y: np.ndarray  # (N, HISTORY_STEPS) m
+    finish: Callable[[Predictions], Any]  # runs on the worker thread once every track is done
+    loop: asyncio.AbstractEventLoop
+    future: asyncio.Future
+    remaining: int
+    probabilities: np.ndarray = field(init=False)  # (N, 3)
+    mode_x: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
+    mode_y: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
+    time_s: np.ndarray | None = None  # (HORIZON_STEPS,) s
+    failed: bool = False
+
+    def __post_init__(self) -> None:
+        n, k, h = len(self.x), len(contract.INTENTIONS), contract.HORIZON_STEPS
+        self.probabilities = np.empty((n, k))
+        self.mode_x = np.empty((n, k, h))
+        self.mode_y = np.empty((n, k, h))
+
+
+@dataclass(eq=False)
+class _Piece:
+    """Rows of one job that share a road; the unit the queue holds (split to fit a batch)."""
+
+    job: _Job
+    rows: np.ndarray  # (k,) int row indices into the job
+    road_key: bytes | None  # groups pieces of equal markings across jobs; None = model's road
+    markings: np.ndarray | None  # (M,) m
+    enqueued: float  # time.monotonic() s
+
+
+class Batcher:
+    """Bounded queue + worker threads around a thread-safe predict function."""
+
+    def __init__(
+        self,
+        predict: PredictFn,
+        *,
+        workers: int = 2,
+        max_batch_tracks: int = 64,
+        max_wait_s: float = 0.0,
+        queue_limit_tracks: int = 4096,
+        retry_after_s: int = 1,
+        metrics: Metrics | None = None,
+    ):
+        self._predict = predict
+        self.workers = workers
+        self.max_batch_tracks = max_batch_tracks
+        self.max_wait_s = max_wait_s
+        self.queue_limit_tracks = queue_limit_tracks
+        self.retry_after_s = retry_after_s
+        self.metrics = metrics if metrics is not None else Metrics()
+        self._cond = threading.Condition()  # guards everything below and every job's counters
+        self._queue: deque[_Piece] = deque()
+        self._queued = 0  # tracks in the queue, not yet taken by a worker
+        self._closed = False
+        self._threads: list[threading.Thread] = []
+
+    @property
+    def queued_tracks(self) -> int:
+        """Tracks waiting for a worker."""
+        return self._queued
+
+    def start(self) -> None:
+        """Starts the worker threads."""
+        for i in range(self.workers):
+            thread = threading.Thread(target=self._run, name=f"trajpred-infer-{i}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Refuses queued work (ShuttingDown), lets running batches finish, joins the workers."""
+        with self._cond:
+            self._closed = True
+            pending = list(self._queue)
+            self._queue.clear()
+            self._queued = 0
+            self.metrics.queue_tracks.set(0)
+            self._cond.notify_all()
+        for piece in pending:
+            self._fail(piece.job, ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s))
+        for thread in self._threads:
+            thread.join(timeout_s)
+
+    async def submit(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        markings: Sequence[np.ndarray | None] | None,
+        finish: Callable[[Predictions], T],
+    ) -> T:
+        """Predicts N tracks and returns finish(predictions), computed on a worker thread.
+
+        x, y: (N, HISTORY_STEPS) m, already validated; markings: per track (M,) m or None for the
+        model's road, or None for all on the model's road. Raises Overloaded if the queue cannot
+        take N more tracks, ShuttingDown once closed.
+        """
+        n = len(x)
+        if n == 0:
+            raise ValueError("submit needs at least one track")
+        loop = asyncio.get_running_loop()
+        job = _Job(x=x, y=y, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
+        now = time.monotonic()
+        pieces = [
+            _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now)
+            for key, (m, rows) in _group_by_road(markings, n).items()
+        ]
+        with self._cond:
+            if self._closed:
+                raise ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s)
+            if self._queued + n > self.queue_limit_tracks:
+                raise Overloaded(
+                    f"inference queue full ({self._queued} tracks waiting, limit {self.queue_limit_tracks})",
+                    retry_after_s=self.retry_after_s,
+                )
+            self._queue.extend(pieces)
+            self._queued += n
+            self.metrics.queue_tracks.set(self._queued)  # under the lock, or updates could cross
+            self._cond.notify_all()
+        return await job.future
+
+    # Worker side ---------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while (batch := self._take()) is not None:
+            try:
+                self._process(batch)
+            except Exception as exc:  # a bug here must fail the requests, not kill the worker
+                logger.exception("inference batch failed")
+                for piece in batch:
+                    self._fail(piece.job, exc)
+
+    def _take(self) -> list[_Piece] | None:
+        """Blocks until a batch is due; None once closed."""
+        with self._cond:
+            while True:
+                if self._closed:
+                    return None
+                if not self._queue:
+                    self._cond.wait()
+                    continue
+                if self._queued >= self.max_batch_tracks:
+                    break
+                remaining_s = self._queue[0].enqueued + self.max_wait_s - time.monotonic()
+                if remaining_s <= 0:
+                    break
+                self._cond.wait(remaining_s)
+            batch, taken = [], 0
+            while self._queue and taken < self.max_batch_tracks:
+                piece = self._queue[0]
+                room = self.max_batch_tracks - taken
+                if len(piece.rows) > room:  # split: the rest stays first in line
+                    batch.append(_Piece(piece.job, piece.rows[:room], piece.road_key, piece.markings, piece.enqueued))
+                    piece.rows = piece.rows[room:]
+                    taken += room
+                    break
+                batch.append(self._queue.popleft())
+                taken += len(piece.rows)
+            self._queued -= taken
+            self.metrics.queue_tracks.set(self._queued)
+            if self._queue:
+                self._cond.notify()  # let an idle worker take the rest in parallel
+        return batch
+
+    def _process(self, batch: list[_Piece]) -> None:
+        started = time.monotonic()
+        groups: dict[bytes | None, list[_Piece]] = {}
+        for piece in batch:
+            self.metrics.stage_seconds.labels("queue_wait").observe(started - piece.enqueued)
+            if not piece.job.failed:
+                groups.setdefault(piece.road_key, []).append(piece)
+        for pieces in groups.values():
+            x = np.concatenate([p.job.x[p.rows] for p in pieces])
+            y = np.concatenate([p.job.y[p.rows] for p in pieces])
+            self.metrics.batch_tracks.observe(len(x))
+            try:
+                with self.metrics.stage("inference"):
+                    predictions = self._predict(x, y, pieces[0].markings)
+            except Exception as exc:
+                logger.exception("predict failed on a batch of %d tracks", len(x))
+                for p in pieces:
+                    self._fail(p.job, exc)
+                continue
+            offset = 0
+            for p in pieces:
+                rows, span = p.rows, slice(offset, offset + len(p.rows))
+                offset += len(rows)
+                job = p.job
+                job.probabilities[rows] = predictions.probabilities[span]
+                job.mode_x[rows] = predictions.mode_x[span]
+                job.mode_y[rows] = predictions.mode_y[span]
+                job.time_s = predictions.time_s
+                with self._cond:
+                    job.remaining -= len(rows)
+                    done = job.remaining == 0 and not job.failed
+                if done:
+                    self._complete(job)
+
+    def _complete(self, job: _Job) -> None:
+        assert job.time_s is not None
+        predictions = Predictions(job.probabilities, job.mode_x, job.mode_y, job.time_s)
+        try:
+            with self.metrics.stage("serialise"):
+                result = job.finish(predictions)
+        except Exception as exc:
+            logger.exception("rendering predictions failed")
+            self._fail(job, exc)
+            return
+        _resolve(job, result, None)
+
+    def _fail(self, job: _Job, exc: BaseException) -> None:
+        with self._cond:
+            if job.failed:
+                return
+            job.failed = True
+        _resolve(job, None, exc)
+
+
+def _group_by_road(
+    markings: Sequence[np.ndarray | None] | None, n: int
+) -> dict[bytes | None, tuple[np.ndarray | None, np.ndarray]]:
+    """{road key: (markings, row indices)} for n tracks; equal markings share a key."""
+    if markings is None:
+        return {None: (None, np.arange(n))}
+    groups: dict[bytes | None, tuple[np.ndarray | None, list[int]]] = {}
+    for i, m in enumerate(markings):
+        key = None if m is None else m.tobytes()
+        groups.setdefault(key, (m, []))[1].append(i)
+    return {key: (m, np.asarray(rows)) for key, (m, rows) in groups.items()}
+
+
+def _resolve(job: _Job, result: Any, exc: BaseException | None) -> None:
+    """Hands the outcome to the job's event loop (futures are not thread-safe)."""
+    try:
+        job.loop.call_soon_threadsafe(_set_outcome, job.future, result, exc)
+    except RuntimeError:
+        pass  # the loop is closed: nobody is waiting any more
+
+
+def _set_outcome(future: asyncio.Future, result: Any, exc: BaseException | None) -> None:
+    if future.done():  # the waiting request was cancelled (client gone)
+        return
+    if exc is not None:
+        future.set_exception(exc)
+    else:
+        future.set_result(result)

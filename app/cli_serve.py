@@ -1,0 +1,107 @@
+"""`trajpred serve`: the prediction service on uvicorn.
+
+Every option mirrors a field of app.settings.Settings (and so an environment variable
+TRAJPRED_<NAME>); an option given on the command line wins over the environment. `configure`
+stays cheap (argparse only) because the dispatcher builds every subcommand's parser at start-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+from types import FrameType
+
+# (Settings field, argparse type, help). tests/service/test_config.py checks this mirrors Settings.
+OPTIONS: tuple[tuple[str, type, str], ...] = (
+    ("model_dir", str, "model directory to serve (default: newest version in the model store)"),
+    ("model_store", str, "model repository <name>/<version>/ (default: the repository's model_store/)"),
+    ("model_name", str, "model name in the store, if it holds several"),
+    ("model_version", str, "model version in the store (default: newest)"),
+    ("intra_op_threads", int, "ONNX Runtime intra-op threads per call (default 1)"),
+    ("inter_op_threads", int, "ONNX Runtime inter-op threads (default 1)"),
+    ("workers", int, "inference worker threads (default 2: one per core)"),
+    ("max_batch_tracks", int, "most tracks per inference call (default 64)"),
+    ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
+    ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
+    ("retry_after_s", int, "Retry-After of 503 answers, s (default 1)"),
+    ("max_tracks_per_request", int, "tracks per POST /v1/predict (default 1024)"),
+    ("max_body_bytes", int, "largest request body, bytes (default 4 MiB)"),
+    ("max_ws_message_bytes", int, "largest WebSocket message answered normally, bytes (default 1 MiB)"),
+    ("max_tracks_per_stream", int, "tracks one WebSocket connection may follow (default 1024)"),
+    ("stream_track_timeout_s", float, "drop a stream track unseen this long, frame time s (default 1)"),
+    ("host", str, "address to listen on (default 127.0.0.1)"),
+    ("port", int, "TCP port (default 8000)"),
+    ("log_level", str, "critical, error, warning, info (default) or debug"),
+)
+
+WS_HARD_LIMIT_FACTOR = 4
+"""uvicorn closes a connection whose message exceeds its ws_max_size. Set it a few times above
+max_ws_message_bytes, so a message somewhat over the limit gets an error message and the
+connection survives; only far larger ones cost the connection."""
+
+GRACEFUL_SHUTDOWN_S = 10
+"""After SIGTERM, how long running requests may take before connections are closed."""
+
+
+class _Stopped(Exception):
+    """Raised by our handler when uvicorn re-raises the signal it shut down on."""
+
+
+def _raise_stopped(signum: int, frame: FrameType | None) -> None:
+    raise _Stopped(signum)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Adds one option per setting; unset options fall back to TRAJPRED_* and the defaults."""
+    for name, kind, help_text in OPTIONS:
+        parser.add_argument(
+            "--" + name.replace("_", "-"),
+            dest=name,
+            type=kind,
+            default=None,
+            help=f"{help_text} [env TRAJPRED_{name.upper()}]",
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Starts the service and blocks until it is stopped (SIGINT / SIGTERM); returns the exit code."""
+    import uvicorn
+    from pydantic import ValidationError
+
+    from app.service import create_app
+    from app.settings import Settings
+
+    given = {name: getattr(args, name) for name, _, _ in OPTIONS if getattr(args, name, None) is not None}
+    try:
+        settings = Settings(**given)
+    except ValidationError as exc:
+        print(f"trajpred serve: invalid settings:\n{exc}")
+        return 2
+
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    config = uvicorn.Config(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        # One access-log line per request costs more than a one-track prediction's networks; keep
+        # it for debugging. Requests are counted on /metrics either way.
+        access_log=settings.log_level == "debug",
+        ws_max_size=WS_HARD_LIMIT_FACTOR * settings.max_ws_message_bytes,
+        lifespan="on",
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+    )
+    server = uvicorn.Server(config)
+    # uvicorn shuts down gracefully on SIGTERM / SIGINT, then re-raises the signal under the handler
+    # it found: with the default one the process would die by the signal (exit -15, or a
+    # KeyboardInterrupt traceback). A graceful stop is a normal exit here: code 0.
+    previous = {sig: signal.signal(sig, _raise_stopped) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        server.run()
+    except _Stopped:
+        pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0 if server.started else 1

@@ -1,0 +1,58 @@
+"""Predictions as the API's JSON, built straight from numpy.
+
+The HTTP/JSON path, not the model, is the cost to beat (shared/docs/anchors.md): arrays are
+turned into Python lists once per call with .tolist() and serialised by pydantic-core's Rust
+encoder (as fast as orjson here, and already a dependency), instead of building one pydantic
+model per track. The shapes are those of app/schemas.py (TrackPrediction); a test checks it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from pydantic_core import to_json
+
+from app.core.contract import INTENTIONS
+from app.predictor import Predictions
+
+
+def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list[dict[str, Any]]:
+    """One TrackPrediction dict per track, in the given order.
+
+    predictions: probabilities (N, 3), mode_x / mode_y (N, 3, H) m in INTENTIONS order, time_s (H,).
+    """
+    # Most probable first; a stable sort keeps the contract's class order between equal ones.
+    order = np.argsort(-predictions.probabilities, axis=1, kind="stable").tolist()
+    probabilities = predictions.probabilities.tolist()
+    mode_x = predictions.mode_x.tolist()
+    mode_y = predictions.mode_y.tolist()
+    t = predictions.time_s.tolist()
+    out = []
+    for i, track_id in enumerate(track_ids):
+        p, xs, ys = probabilities[i], mode_x[i], mode_y[i]
+        modes = [{"intention": INTENTIONS[k], "probability": p[k], "x": xs[k], "y": ys[k]} for k in order[i]]
+        best = order[i][0]
+        out.append(
+            {
+                "track_id": track_id,
+                "intention": dict(zip(INTENTIONS, p, strict=True)),
+                "trajectory": {"t": t, "x": xs[best], "y": ys[best]},
+                "modes": modes,
+            }
+        )
+    return out
+
+
+def predict_response(model: dict[str, str], track_ids: Sequence[str], predictions: Predictions) -> bytes:
+    """The POST /v1/predict body (PredictResponse) as JSON bytes."""
+    return to_json({"model": model, "predictions": prediction_dicts(track_ids, predictions)})
+
+
+def stream_answer(
+    t: float, track_ids: Sequence[str], warming_up: Sequence[str], predictions: Predictions | None
+) -> bytes:
+    """One frame's answer on WS /v1/stream (StreamAnswer) as JSON bytes."""
+    rendered = prediction_dicts(track_ids, predictions) if predictions is not None else []
+    return to_json({"t": t, "predictions": rendered, "warming_up": list(warming_up)})

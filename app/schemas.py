@@ -1,0 +1,323 @@
+"""Request and response models of the API (pydantic v2), with bounds taken from the contract.
+
+Coordinates are those of the core: x lateral (m, growing to the right, road-aligned frame), y
+longitudinal (m, direction of travel), one sample every DT_S s, oldest first. Every request model
+forbids unknown fields. Responses are built straight from numpy (app/render.py) for speed; these
+models document them and the tests check that what is sent validates against them.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from app.core.contract import DT_S, HISTORY_STEPS, HORIZON_STEPS, INTENTIONS
+
+MAX_ABS_POSITION_M = 1.0e6
+"""Largest |x| or |y| accepted, m. A road-aligned frame 1,000 km long is plenty; far larger finite
+numbers (1e300) would overflow in the smoothing filters and come back as NaN predictions."""
+
+MAX_LANE_MARKINGS = 64
+TRACK_ID_MAX_CHARS = 128
+
+Position = Annotated[
+    float,
+    # strict: "1.5" (a string) and true are not numbers; JSON integers are still accepted.
+    Field(strict=True, allow_inf_nan=False, ge=-MAX_ABS_POSITION_M, le=MAX_ABS_POSITION_M),
+]
+TrackId = Annotated[
+    str,
+    Field(min_length=1, max_length=TRACK_ID_MAX_CHARS, description="Caller's id of the vehicle."),
+]
+History = Annotated[
+    list[Position],
+    Field(
+        min_length=HISTORY_STEPS,
+        max_length=HISTORY_STEPS,
+        description=f"{HISTORY_STEPS} positions in m, one every {DT_S} s, oldest first.",
+    ),
+]
+LaneMarkings = Annotated[
+    list[Position],
+    Field(
+        min_length=2,
+        max_length=MAX_LANE_MARKINGS,
+        description="Lateral positions of the lane lines in m, strictly increasing (leftmost first).",
+    ),
+]
+Horizon = Annotated[list[float], Field(min_length=HORIZON_STEPS, max_length=HORIZON_STEPS)]
+IntentionName = Literal[INTENTIONS]  # type: ignore[valid-type]  # the contract's classes, in order
+
+
+def _example_history() -> tuple[list[float], list[float]]:
+    """A car in the middle of lane 2 of I-80 at 15 m/s, drifting right: plausible example values."""
+    x = [round(5.49 + 0.004 * k, 3) for k in range(HISTORY_STEPS)]
+    y = [round(100.0 + 15.0 * DT_S * k, 3) for k in range(HISTORY_STEPS)]
+    return x, y
+
+
+EXAMPLE_X, EXAMPLE_Y = _example_history()
+EXAMPLE_MARKINGS = [0.0, 3.66, 7.32, 10.97, 14.63, 18.29, 21.95, 25.6]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrackHistory(_Request):
+    """One vehicle's observed history."""
+
+    track_id: TrackId
+    x: History
+    y: History
+    lane_markings: LaneMarkings | None = Field(
+        default=None, description="The road this track is on; default: the model's road (see /v1/model)."
+    )
+
+
+class PredictRequest(_Request):
+    """A batch of tracks to predict, answered in the same order."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"tracks": [{"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}]}
+            ]
+        },
+    )
+
+    tracks: list[TrackHistory] = Field(
+        min_length=1, description="At least one track; at most max_tracks_per_request (default 1,024)."
+    )
+
+
+class StreamTrack(_Request):
+    """One vehicle's position in one sensor frame."""
+
+    track_id: TrackId
+    x: Position
+    y: Position
+
+
+class StreamFrame(_Request):
+    """One client message on WS /v1/stream: every tracked vehicle's position at time t."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "t": 12.3,
+                    "tracks": [{"track_id": "831", "x": 4.1, "y": 120.5}, {"track_id": "832", "x": 8.9, "y": 97.2}],
+                    "lane_markings": EXAMPLE_MARKINGS,
+                }
+            ]
+        },
+    )
+
+    t: Annotated[float, Field(strict=True, allow_inf_nan=False, description="Sensor time of the frame, s.")]
+    tracks: list[StreamTrack] = Field(description="May be empty (no vehicle in sight).")
+    lane_markings: LaneMarkings | None = Field(
+        default=None, description="Sent once, kept for the connection until sent again."
+    )
+
+
+# Responses ------------------------------------------------------------------------------------
+
+IntentionProbabilities = create_model(  # field names are the contract's classes, in its order
+    "IntentionProbabilities",
+    __doc__="Probability of each intention; they sum to 1.",
+    **{name: (float, Field(ge=0.0, le=1.0)) for name in INTENTIONS},
+)
+
+
+class Trajectory(BaseModel):
+    """The most probable intention's trajectory."""
+
+    t: Horizon = Field(description=f"s after the last observed step: {DT_S}, ..., {HORIZON_STEPS * DT_S:g}.")
+    x: Horizon = Field(description="Lateral positions, m.")
+    y: Horizon = Field(description="Longitudinal positions, m.")
+
+
+class Mode(BaseModel):
+    """One intention's trajectory (times as in `trajectory.t`)."""
+
+    intention: IntentionName
+    probability: float = Field(ge=0.0, le=1.0)
+    x: Horizon
+    y: Horizon
+
+
+class TrackPrediction(BaseModel):
+    track_id: TrackId
+    intention: IntentionProbabilities  # type: ignore[valid-type]
+    trajectory: Trajectory
+    modes: list[Mode] = Field(description="All intentions, most probable first.")
+
+
+def _example_prediction() -> dict[str, Any]:
+    t = [round(DT_S * (k + 1), 10) for k in range(HORIZON_STEPS)]
+    probabilities = dict(zip(INTENTIONS, (0.91, 0.02, 0.07), strict=True))
+    lateral = {"keep": 0.0, "left": -3.66, "right": 3.66}
+    modes = []
+    for name in sorted(INTENTIONS, key=lambda n: -probabilities[n]):
+        x = [round(EXAMPLE_X[-1] + lateral[name] * min(1.0, s / 4.0), 3) for s in t]
+        y = [round(EXAMPLE_Y[-1] + 15.0 * s, 3) for s in t]
+        modes.append({"intention": name, "probability": probabilities[name], "x": x, "y": y})
+    best = modes[0]
+    return {
+        "track_id": "831",
+        "intention": probabilities,
+        "trajectory": {"t": t, "x": best["x"], "y": best["y"]},
+        "modes": modes,
+    }
+
+
+EXAMPLE_PREDICTION = _example_prediction()
+
+
+class ModelRef(BaseModel):
+    name: str
+    version: str
+
+
+class PredictResponse(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [{"model": {"name": "dual_lstm", "version": "1"}, "predictions": [EXAMPLE_PREDICTION]}]
+        }
+    )
+
+    model: ModelRef
+    predictions: list[TrackPrediction] = Field(description="One per requested track, in request order.")
+
+
+class StreamAnswer(BaseModel):
+    """The server's answer to each frame on WS /v1/stream."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{"t": 12.3, "predictions": [EXAMPLE_PREDICTION], "warming_up": ["832"]}]}
+    )
+
+    t: float = Field(description="The frame's time, s.")
+    predictions: list[TrackPrediction] = Field(
+        description=f"Tracks of this frame with a full {HISTORY_STEPS}-step window, in frame order."
+    )
+    warming_up: list[str] = Field(description="Tracks of this frame still filling their window.")
+
+
+class ErrorDetail(BaseModel):
+    field: str | None
+    message: str
+
+
+class ErrorInfo(BaseModel):
+    code: str = Field(description="Stable machine-readable code, e.g. invalid_input, overloaded.")
+    message: str
+    field: str | None = Field(default=None, description="Path of the bad field, e.g. tracks[3].x.")
+    track_id: str | None = None
+    details: list[ErrorDetail] | None = None
+    retry_after_s: int | None = Field(default=None, description="With 503: when to try again, s.")
+
+
+class ErrorResponse(BaseModel):
+    """Every error, REST or WebSocket, in one envelope."""
+
+    error: ErrorInfo
+
+
+class Health(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "alive"}]})
+
+    status: Literal["alive"]
+
+
+class Readiness(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"ready": True, "reason": None, "model": {"name": "dual_lstm", "version": "1"}},
+                {"ready": False, "reason": "loading model", "model": None},
+            ]
+        }
+    )
+
+    ready: bool
+    reason: str | None = Field(description="Why not ready: loading, or the load error.")
+    model: ModelRef | None
+
+
+class ModelManifest(BaseModel):
+    """The served model's manifest (model_store/<name>/<version>/manifest.json)."""
+
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "dual_lstm",
+                    "version": "1",
+                    "contract": {"version": "1", "dt_s": DT_S, "history_steps": HISTORY_STEPS},
+                    "road": {"name": "i80", "markings": EXAMPLE_MARKINGS},
+                    "trained_on": {"kind": "ngsim", "description": "I-80, 70 % of vehicles"},
+                    "metrics": {"rmse_m": {"1s": 0.49, "5s": 5.79}},
+                }
+            ]
+        },
+    )
+
+    name: str
+    version: str
+    contract: dict[str, Any]
+    road: dict[str, Any]
+    trained_on: dict[str, Any]
+    metrics: dict[str, Any] = Field(default_factory=dict)
+
+
+ERROR_EXAMPLES: dict[int, tuple[str, dict[str, Any]]] = {
+    413: (
+        "Body over max_body_bytes",
+        {"error": {"code": "payload_too_large", "message": "body over 4194304 bytes", "field": None, "track_id": None}},
+    ),
+    422: (
+        "Input breaking the contract; `field` names it",
+        {
+            "error": {
+                "code": "invalid_input",
+                "message": "tracks[3].x: List should have at least 50 items after validation, not 49",
+                "field": "tracks[3].x",
+                "track_id": None,
+                "details": [
+                    {"field": "tracks[3].x", "message": "List should have at least 50 items after validation, not 49"}
+                ],
+            }
+        },
+    ),
+    503: (
+        "Queue full or model not loaded; see Retry-After",
+        {
+            "error": {
+                "code": "overloaded",
+                "message": "inference queue full (4096 tracks waiting)",
+                "field": None,
+                "track_id": None,
+                "retry_after_s": 1,
+            }
+        },
+    ),
+}
+
+
+def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses=` entries for these error statuses, with the error envelope and an example."""
+    out: dict[int | str, dict[str, Any]] = {}
+    for status in statuses:
+        description, example = ERROR_EXAMPLES[status]
+        out[status] = {
+            "model": ErrorResponse,
+            "description": description,
+            "content": {"application/json": {"example": example}},
+        }
+    return out

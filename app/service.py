@@ -1,0 +1,410 @@
+"""The HTTP and WebSocket service: thin routes over the predictor, the batcher and the stream state.
+
+`create_app(settings, predictor)` builds the app; its lifespan loads the model in the background
+(so /healthz and /readyz answer while it loads), starts the inference workers and stops them on
+shutdown. Routes only move bytes: parsing and checks live in app/validation.py, batching in
+app/batcher.py, JSON rendering in app/render.py, errors and their HTTP mapping in app/errors.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from functools import partial
+from importlib.metadata import PackageNotFoundError, version
+from typing import Annotated, Any, Protocol
+
+import numpy as np
+from fastapi import APIRouter, Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from pydantic.json_schema import models_json_schema
+from pydantic_core import to_json
+from starlette.exceptions import HTTPException
+from starlette.requests import HTTPConnection
+
+from app import render
+from app.batcher import Batcher
+from app.core.contract import HISTORY_STEPS, contract_mismatches
+from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
+from app.metrics import Metrics, MetricsMiddleware
+from app.predictor import Predictions, Predictor
+from app.schemas import (
+    EXAMPLE_MARKINGS,
+    EXAMPLE_X,
+    EXAMPLE_Y,
+    ErrorResponse,
+    Health,
+    ModelManifest,
+    PredictRequest,
+    PredictResponse,
+    Readiness,
+    StreamAnswer,
+    StreamFrame,
+    error_responses,
+)
+from app.settings import Settings, get_settings
+from app.stream import StreamSession, StreamState
+from app.validation import parse_predict_request
+
+logger = logging.getLogger("trajpred.service")
+
+WS_CLOSE_TRY_AGAIN_LATER = 1013  # RFC 6455 registry: the server cannot take the connection now
+
+
+class PredictorLike(Protocol):
+    """What the service needs of a predictor (app.predictor.Predictor, or a test double)."""
+
+    manifest: dict[str, Any]
+    default_markings: np.ndarray
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def version(self) -> str: ...
+
+    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None) -> Predictions: ...
+
+
+class Runtime:
+    """What the routes share: settings, metrics, and once loaded the predictor and its batcher."""
+
+    def __init__(self, settings: Settings, predictor: PredictorLike | None = None):
+        self.settings = settings
+        self.metrics = Metrics()
+        self.predictor: PredictorLike | None = None
+        self.batcher: Batcher | None = None
+        self.not_ready_reason: str | None = "loading model"
+        self._given = predictor
+        self._load_task: asyncio.Task | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.batcher is not None
+
+    @property
+    def default_markings(self) -> np.ndarray:
+        """(M,) m, the served model's road."""
+        assert self.predictor is not None
+        return self.predictor.default_markings
+
+    @property
+    def model_ref(self) -> dict[str, str]:
+        assert self.predictor is not None
+        return {"name": self.predictor.name, "version": self.predictor.version}
+
+    def require_ready(self) -> None:
+        """Raises ModelNotReady (503) unless a model is being served."""
+        if not self.ready:
+            raise ModelNotReady(f"model not ready: {self.not_ready_reason}", retry_after_s=self.settings.retry_after_s)
+
+    async def start(self) -> None:
+        """Serves the given predictor at once, or loads the configured model in the background."""
+        if self._given is not None:
+            self._serve(self._given)
+        else:
+            self._load_task = asyncio.create_task(self._load())
+
+    async def stop(self) -> None:
+        if self._load_task is not None and not self._load_task.done():
+            self._load_task.cancel()
+        if self.batcher is not None:
+            batcher, self.batcher = self.batcher, None
+            self.not_ready_reason = "shutting down"
+            self.metrics.model_ready.set(0)
+            await asyncio.to_thread(batcher.close)
+
+    async def _load(self) -> None:
+        s = self.settings
+        model_dir = None
+        try:
+            model_dir = s.resolve_model_dir()
+            predictor = await asyncio.to_thread(Predictor, model_dir, s.intra_op_threads, s.inter_op_threads)
+        except Exception as exc:
+            # Whatever breaks (no store, bad manifest, a corrupt ONNX file), the service stays up
+            # and unready, and says why in one line on the log and on /readyz.
+            where = f" from {model_dir}" if model_dir is not None else ""
+            self._refuse(f"cannot load model{where}: {type(exc).__name__}: {exc}")
+            logger.debug("model load traceback", exc_info=True)
+            return
+        self._serve(predictor)
+
+    def _serve(self, predictor: PredictorLike) -> None:
+        problems = contract_mismatches(predictor.manifest.get("contract", {}))
+        if problems:
+            self._refuse(f"model {predictor.name}/{predictor.version} breaks the contract: {'; '.join(problems)}")
+            return
+        s = self.settings
+        batcher = Batcher(
+            predictor.predict,
+            workers=s.workers,
+            max_batch_tracks=s.max_batch_tracks,
+            max_wait_s=s.max_wait_ms / 1000.0,
+            queue_limit_tracks=s.queue_limit_tracks,
+            retry_after_s=s.retry_after_s,
+            metrics=self.metrics,
+        )
+        batcher.start()
+        self.predictor, self.batcher, self.not_ready_reason = predictor, batcher, None
+        self.metrics.model_ready.set(1)
+        self.metrics.model_info.labels(predictor.name, predictor.version).set(1)
+        logger.info("serving model %s/%s with %d inference workers", predictor.name, predictor.version, s.workers)
+
+    def _refuse(self, reason: str) -> None:
+        self.not_ready_reason = " ".join(reason.split())  # one line, whatever the exception said
+        logger.error("not ready: %s", self.not_ready_reason)
+
+
+# Dependencies --------------------------------------------------------------------------------
+
+
+async def get_runtime(connection: HTTPConnection) -> Runtime:
+    return connection.app.state.runtime
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+
+
+async def get_app_settings(runtime: RuntimeDep) -> Settings:
+    """The settings this app was created with (by default get_settings(), from the environment).
+
+    Async on purpose: FastAPI runs plain-def dependencies in a thread pool, a hop per request."""
+    return runtime.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+
+
+async def get_ready_runtime(runtime: RuntimeDep) -> Runtime:
+    runtime.require_ready()
+    return runtime
+
+
+ReadyRuntimeDep = Annotated[Runtime, Depends(get_ready_runtime)]
+
+
+async def read_body(request: Request, limit_bytes: int) -> bytes:
+    """The request body, refused with 413 before parsing once it is over limit_bytes.
+
+    The declared Content-Length is checked before reading anything; a chunked body is counted
+    as it arrives, so an undeclared large body is cut off too.
+    """
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit_bytes:
+        raise PayloadTooLarge(f"body of {declared} bytes, at most {limit_bytes} (max_body_bytes)")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit_bytes:
+            raise PayloadTooLarge(f"body over {limit_bytes} bytes (max_body_bytes)")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+# Routes --------------------------------------------------------------------------------------
+
+router = APIRouter()
+
+
+@router.get("/healthz", tags=["health"], summary="Alive")
+async def healthz() -> Health:
+    """Answers as long as the process serves HTTP, model or not."""
+    return Health(status="alive")
+
+
+@router.get(
+    "/readyz",
+    tags=["health"],
+    summary="Ready to predict",
+    response_model=Readiness,
+    responses={503: {"model": Readiness, "description": "Loading, or the model could not be served"}},
+)
+async def readyz(runtime: RuntimeDep) -> Response:
+    """200 once both networks are loaded and their manifest matches the code's contract."""
+    model = runtime.model_ref if runtime.ready else None
+    body = {"ready": runtime.ready, "reason": runtime.not_ready_reason, "model": model}
+    return JSONResponse(body, status_code=200 if runtime.ready else 503)
+
+
+@router.get(
+    "/v1/model",
+    tags=["model"],
+    summary="The served model's manifest",
+    response_model=ModelManifest,
+    responses=error_responses(503),
+)
+async def model_manifest(runtime: ReadyRuntimeDep) -> Response:
+    """Name, version, contract, road, what it was trained on, metrics, export parity."""
+    assert runtime.predictor is not None
+    return JSONResponse(runtime.predictor.manifest)
+
+
+@router.get("/metrics", tags=["health"], summary="Prometheus metrics", response_class=Response)
+async def metrics(runtime: RuntimeDep) -> Response:
+    """Requests by route and status, latency per stage, batch sizes, open streams and their tracks."""
+    body, content_type = runtime.metrics.render()
+    return Response(body, media_type=content_type)
+
+
+PREDICT_BODY_DOC = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {"$ref": "#/components/schemas/PredictRequest"},
+                "examples": {
+                    "one_track": {
+                        "summary": "One track on an explicit road",
+                        "value": {
+                            "tracks": [
+                                {"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}
+                            ]
+                        },
+                    },
+                    "model_road": {
+                        "summary": "Two tracks on the model's road (no lane_markings)",
+                        "value": {
+                            "tracks": [
+                                {"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y},
+                                {"track_id": "832", "x": [x + 3.66 for x in EXAMPLE_X], "y": EXAMPLE_Y},
+                            ]
+                        },
+                    },
+                },
+            }
+        },
+    }
+}
+
+
+@router.post(
+    "/v1/predict",
+    tags=["predict"],
+    summary="Predict intentions and 5 s trajectories of a batch of tracks",
+    response_model=PredictResponse,
+    responses=error_responses(413, 422, 503),
+    openapi_extra=PREDICT_BODY_DOC,
+)
+async def predict(request: Request, settings: SettingsDep, runtime: ReadyRuntimeDep) -> Response:
+    """Each track: intention probabilities, the most probable intention's trajectory and all
+    three modes, in request order. The body is parsed here rather than by FastAPI, straight from
+    bytes (see app/validation.py); its schema is PredictRequest."""
+    assert runtime.batcher is not None
+    body = await read_body(request, settings.max_body_bytes)
+    with runtime.metrics.stage("validate"):
+        batch = parse_predict_request(body, runtime.default_markings, settings.max_tracks_per_request)
+    content = await runtime.batcher.submit(
+        batch.x, batch.y, batch.markings, partial(render.predict_response, runtime.model_ref, batch.track_ids)
+    )
+    return Response(content, media_type="application/json")
+
+
+@router.websocket("/v1/stream")
+async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDep) -> None:
+    """One message per sensor frame in (StreamFrame), one answer per frame out (StreamAnswer)."""
+    await websocket.accept()
+    if not runtime.ready:
+        error = ModelNotReady(f"model not ready: {runtime.not_ready_reason}", retry_after_s=settings.retry_after_s)
+        await websocket.send_text(to_json(error.body()).decode())
+        await websocket.close(code=WS_CLOSE_TRY_AGAIN_LATER)
+        return
+    assert runtime.batcher is not None
+    state = StreamState(runtime.default_markings, settings.max_tracks_per_stream, settings.stream_track_timeout_s)
+    session = StreamSession(state, runtime.batcher.submit, settings.max_ws_message_bytes)
+    metrics = runtime.metrics
+    metrics.open_streams.inc()
+    counted_tracks = 0
+    try:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            text = message.get("text")
+            replies, outcome = await session.handle(text if text is not None else message.get("bytes") or b"")
+            for reply in replies:
+                await websocket.send_text(reply.decode())
+            metrics.stream_messages.labels(outcome).inc()
+            metrics.stream_tracks.inc(state.track_count - counted_tracks)
+            counted_tracks = state.track_count
+    except WebSocketDisconnect:
+        pass
+    finally:
+        metrics.open_streams.dec()
+        metrics.stream_tracks.dec(counted_tracks)
+
+
+# The app -------------------------------------------------------------------------------------
+
+DESCRIPTION = f"""
+Intention-aware trajectory prediction of surrounding vehicles (dual LSTM).
+
+Coordinates: x lateral (m, growing to the right, road-aligned frame), y longitudinal (m, direction
+of travel), {HISTORY_STEPS} steps at 10 Hz, oldest first. Errors always come as `ErrorResponse`.
+
+**WebSocket `/v1/stream`**: send one `StreamFrame` per sensor frame; each frame is answered, in
+order, with a `StreamAnswer` (predictions for tracks with a full window, the others listed as
+`warming_up`). A frame refused as a whole (malformed JSON, wrong types, `t` not later than the
+previous frame, bad lane markings, over `max_ws_message_bytes`) is answered with one
+`ErrorResponse` instead, and the connection stays open. A track refused alone (off the road, more
+than `max_tracks_per_stream`) gets an `ErrorResponse` naming its `track_id` before the frame's
+answer. Tracks unseen for `stream_track_timeout_s` of frame time are dropped.
+"""
+
+DOCUMENTED_MODELS = (PredictRequest, StreamFrame, StreamAnswer, ErrorResponse)
+"""Schemas put into the OpenAPI components although no FastAPI-parsed parameter refers to them."""
+
+
+def _package_version() -> str:
+    try:
+        return version("trajpred")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def _add_component_schemas(app: FastAPI) -> None:
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = generate()
+            _, defs = models_json_schema(
+                [(m, "validation") for m in DOCUMENTED_MODELS], ref_template="#/components/schemas/{model}"
+            )
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, definition in defs.get("$defs", {}).items():
+                components.setdefault(name, definition)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def create_app(settings: Settings | None = None, predictor: PredictorLike | None = None) -> FastAPI:
+    """The service. settings: default from the environment; predictor: serve this one instead of
+    loading settings' model (tests inject doubles here)."""
+    settings = settings if settings is not None else get_settings()
+    runtime = Runtime(settings, predictor)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await runtime.start()
+        try:
+            yield
+        finally:
+            await runtime.stop()
+
+    app = FastAPI(
+        title="trajpred",
+        version=_package_version(),
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.runtime = runtime
+    for exc_type in (ServiceError, HTTPException, RequestValidationError, Exception):
+        app.add_exception_handler(exc_type, handle_service_error)
+    app.add_middleware(MetricsMiddleware, metrics=runtime.metrics)
+    app.include_router(router)
+    _add_component_schemas(app)
+    return app

@@ -1,0 +1,226 @@
+"""Per-connection state of WS /v1/stream, and the frame-by-frame protocol on top of it.
+
+No web framework here: the route hands each raw message to `StreamSession.handle` and sends back
+what it returns. The state keeps, per track, the samples of the last HISTORY_STEPS steps with
+their frame times, when the track was last seen, and the road (lane markings) once a client sent
+one.
+
+Why resample: the networks expect HISTORY_STEPS positions exactly DT_S apart. Frames carry the
+sensor's own time, which jitters, may skip a frame when a detection drops out, or may come faster
+than 10 Hz. The window is therefore read off the samples by linear interpolation at
+t_last - (HISTORY_STEPS - 1 - k) * DT_S; with frames exactly DT_S apart this returns the samples
+themselves. A track is ready once its samples span HISTORY_STEPS steps (half a step of tolerance),
+i.e. from its 50th frame at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic_core import to_json
+
+from app.core import road
+from app.core.contract import DT_S, HISTORY_STEPS
+from app.errors import InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
+from app.predictor import Predictions
+from app.render import stream_answer
+from app.schemas import StreamFrame
+from app.validation import check_markings, parse_stream_frame
+
+logger = logging.getLogger("trajpred.stream")
+
+MAX_SAMPLES_PER_TRACK = 8 * HISTORY_STEPS
+"""Memory bound per track. Up to 80 Hz frames still cover a whole window; faster clients lose the
+oldest samples and their tracks stay warming up (they should send at 10 Hz)."""
+
+
+@dataclass(eq=False)
+class _Track:
+    t: deque[float] = field(default_factory=lambda: deque(maxlen=MAX_SAMPLES_PER_TRACK))  # s
+    x: deque[float] = field(default_factory=lambda: deque(maxlen=MAX_SAMPLES_PER_TRACK))  # m
+    y: deque[float] = field(default_factory=lambda: deque(maxlen=MAX_SAMPLES_PER_TRACK))  # m
+
+    def add(self, t: float, x: float, y: float, window_s: float) -> None:
+        self.t.append(t)
+        self.x.append(x)
+        self.y.append(y)
+        # Keep one sample at or before the window's start, so the oldest step is interpolated
+        # between two samples rather than extrapolated.
+        start = t - window_s
+        while len(self.t) >= 2 and self.t[1] <= start:
+            self.t.popleft()
+            self.x.popleft()
+            self.y.popleft()
+
+    @property
+    def last_seen(self) -> float:
+        return self.t[-1]
+
+
+@dataclass(frozen=True)
+class FrameUpdate:
+    """What one accepted frame changed, and what to predict."""
+
+    t: float  # s, the frame's time
+    ready: list[str]  # ids of this frame's tracks with a full window, in frame order
+    x: np.ndarray  # (R, HISTORY_STEPS) m, their resampled windows, oldest first
+    y: np.ndarray  # (R, HISTORY_STEPS) m
+    warming_up: list[str]  # ids of this frame's tracks still filling their window
+    rejected: list[ServiceError]  # per-track problems; those tracks were left out of the frame
+    dropped: list[str]  # tracks dropped for not being seen for longer than the timeout
+
+
+class StreamState:
+    """Windows of every track one connection follows; `apply` one frame at a time."""
+
+    def __init__(
+        self,
+        default_markings: np.ndarray,
+        max_tracks: int,
+        track_timeout_s: float,
+        steps: int = HISTORY_STEPS,
+        dt_s: float = DT_S,
+    ):
+        self.default_markings = default_markings  # (M,) m, the model's road
+        self.road: np.ndarray | None = None  # (M,) m once the client sent lane markings
+        self.max_tracks = max_tracks
+        self.track_timeout_s = track_timeout_s
+        self.steps = steps
+        self.dt_s = dt_s
+        self.last_t: float | None = None
+        self._tracks: dict[str, _Track] = {}
+        self._offsets = dt_s * np.arange(-(steps - 1), 1)  # (steps,) s, window times relative to the last
+
+    @property
+    def track_count(self) -> int:
+        return len(self._tracks)
+
+    @property
+    def markings(self) -> np.ndarray:
+        """(M,) m, the road in use: the client's once sent, else the model's."""
+        return self.default_markings if self.road is None else self.road
+
+    def apply(self, frame: StreamFrame) -> FrameUpdate:
+        """Takes one frame in. Frame-level problems (time not later than the last, bad lane
+        markings, duplicate ids) raise and leave the state untouched; per-track problems (off the
+        road, too many tracks) leave only that track out and are returned in `rejected`."""
+        if self.last_t is not None and not frame.t > self.last_t:
+            raise OutOfOrder(
+                f"t: frame time {frame.t} s is not later than the previous frame's {self.last_t} s",
+                field="t",
+            )
+        new_road = self.road
+        if frame.lane_markings is not None:
+            new_road = check_markings(frame.lane_markings, "lane_markings")
+        seen: dict[str, int] = {}
+        for i, track in enumerate(frame.tracks):
+            if track.track_id in seen:
+                raise InvalidInput(
+                    f"tracks[{i}].track_id: duplicate track_id {track.track_id!r} in one frame",
+                    field=f"tracks[{i}].track_id",
+                    track_id=track.track_id,
+                )
+            seen[track.track_id] = i
+
+        # Accepted: from here on the frame changes the state.
+        self.last_t, self.road = frame.t, new_road
+        markings = self.markings
+        dropped = [tid for tid, tr in self._tracks.items() if frame.t - tr.last_seen > self.track_timeout_s]
+        for tid in dropped:
+            del self._tracks[tid]
+
+        window_s = (self.steps - 1) * self.dt_s
+        ready: list[str] = []
+        windows_x: list[np.ndarray] = []
+        windows_y: list[np.ndarray] = []
+        warming_up: list[str] = []
+        rejected: list[ServiceError] = []
+        for i, sample in enumerate(frame.tracks):
+            tid = sample.track_id
+            try:
+                road.check_on_road(np.asarray(sample.x), markings)
+            except road.RoadGeometryError as exc:
+                rejected.append(InvalidInput(f"tracks[{i}].x: {exc}", field=f"tracks[{i}].x", track_id=tid))
+                continue
+            track = self._tracks.get(tid)
+            if track is None:
+                if len(self._tracks) >= self.max_tracks:
+                    rejected.append(
+                        TooManyTracks(
+                            f"tracks[{i}]: this connection already follows {self.max_tracks} tracks "
+                            f"(max_tracks_per_stream); track {tid!r} is ignored until others are dropped",
+                            field=f"tracks[{i}]",
+                            track_id=tid,
+                        )
+                    )
+                    continue
+                track = self._tracks[tid] = _Track()
+            track.add(frame.t, sample.x, sample.y, window_s)
+            if track.last_seen - track.t[0] >= window_s - 0.5 * self.dt_s:
+                ready.append(tid)
+                times = frame.t + self._offsets
+                windows_x.append(np.interp(times, track.t, track.x))
+                windows_y.append(np.interp(times, track.t, track.y))
+            else:
+                warming_up.append(tid)
+
+        empty = np.empty((0, self.steps))
+        return FrameUpdate(
+            t=frame.t,
+            ready=ready,
+            x=np.array(windows_x) if ready else empty,
+            y=np.array(windows_y) if ready else empty,
+            warming_up=warming_up,
+            rejected=rejected,
+            dropped=dropped,
+        )
+
+
+Submit = Callable[
+    [np.ndarray, np.ndarray, Sequence[np.ndarray | None], Callable[[Predictions], bytes]], Awaitable[bytes]
+]
+"""Batcher.submit: x, y (R, HISTORY_STEPS) m, per-track markings, finish -> finish's result."""
+
+
+class StreamSession:
+    """One connection's protocol: every message gets its frame answer, or one error if the whole
+    frame was refused; per-track errors come first, each as its own error message."""
+
+    def __init__(self, state: StreamState, submit: Submit, max_message_bytes: int):
+        self.state = state
+        self.submit = submit
+        self.max_message_bytes = max_message_bytes
+
+    async def handle(self, message: str | bytes) -> tuple[list[bytes], str]:
+        """Answers one client message: (messages to send in order, outcome for the metrics)."""
+        try:
+            size = len(message) if isinstance(message, bytes) else len(message.encode("utf-8"))
+            if size > self.max_message_bytes:
+                raise PayloadTooLarge(f"message of {size} bytes, at most {self.max_message_bytes}")
+            frame = parse_stream_frame(message)
+            update = self.state.apply(frame)
+            errors = [_error_json(e) for e in update.rejected]
+            if not update.ready:
+                return errors + [stream_answer(update.t, [], update.warming_up, None)], "ok"
+            ready, warming_up, t = update.ready, update.warming_up, update.t
+            answer = await self.submit(
+                update.x,
+                update.y,
+                [self.state.road] * len(ready),  # None: the model's road, batched with REST tracks
+                lambda predictions: stream_answer(t, ready, warming_up, predictions),
+            )
+            return errors + [answer], "ok"
+        except ServiceError as exc:
+            return [_error_json(exc)], exc.code
+        except Exception:
+            # A bug or a failed batch: answer this frame with an error, keep the connection.
+            logger.exception("stream frame failed")
+            return [_error_json(ServiceError("internal error"))], ServiceError.code
+
+
+def _error_json(exc: ServiceError) -> bytes:
+    return to_json(exc.body())

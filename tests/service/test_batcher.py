@@ -1,0 +1,147 @@
+"""The micro-batcher with a fake predictor that records every call."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import numpy as np
+import pytest
+
+from app.batcher import Batcher
+from app.core.contract import HISTORY_STEPS, HORIZON_STEPS
+from app.errors import Overloaded, ShuttingDown
+from app.predictor import Predictions
+
+
+class RecordingPredict:
+    """predict(x, y, markings): mode_y[:, :, 0] = y[:, -1], so each answer shows whose row it is."""
+
+    def __init__(self, gate: threading.Event | None = None, fail_on: float | None = None):
+        self.calls: list[tuple[int, tuple | None]] = []
+        self.entered = threading.Event()  # set once a worker is inside predict
+        self.gate = gate
+        self.fail_on = fail_on
+        self.lock = threading.Lock()
+
+    def __call__(self, x, y, markings=None) -> Predictions:
+        self.entered.set()
+        if self.gate is not None:
+            self.gate.wait(10.0)
+        with self.lock:
+            self.calls.append((len(x), None if markings is None else tuple(markings)))
+        if self.fail_on is not None and np.any(y[:, -1] == self.fail_on):
+            raise RuntimeError("boom")
+        n = len(x)
+        mode_y = np.repeat(y[:, -1:, None], 3, axis=1) * np.ones((n, 3, HORIZON_STEPS))
+        return Predictions(np.full((n, 3), 1 / 3), np.zeros((n, 3, HORIZON_STEPS)), mode_y, np.arange(HORIZON_STEPS))
+
+
+def rows(values) -> tuple[np.ndarray, np.ndarray]:
+    """Tracks whose last y is the given value, so answers can be traced to their inputs."""
+    y = np.repeat(np.asarray(values, dtype=float)[:, None], HISTORY_STEPS, axis=1)
+    return np.zeros_like(y), y
+
+
+def last_y(predictions: Predictions) -> list[float]:
+    return predictions.mode_y[:, 0, 0].tolist()
+
+
+@pytest.fixture
+def make_batcher():
+    batchers: list[Batcher] = []
+
+    def make(predict, **kwargs) -> Batcher:
+        batcher = Batcher(predict, **kwargs)
+        batcher.start()
+        batchers.append(batcher)
+        return batcher
+
+    yield make
+    for b in batchers:
+        b.close()
+
+
+def test_a_large_submission_is_split_into_batches_and_comes_back_in_order(make_batcher):
+    predict = RecordingPredict()
+    batcher = make_batcher(predict, workers=2, max_batch_tracks=4)
+    values = list(range(10))
+    got = asyncio.run(batcher.submit(*rows(values), None, last_y))
+    assert got == values
+    assert sorted(n for n, _ in predict.calls) == [2, 4, 4]
+
+
+def test_concurrent_submissions_share_a_batch_within_the_wait(make_batcher):
+    predict = RecordingPredict()
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=8, max_wait_s=0.2)
+
+    async def main():
+        return await asyncio.gather(*(batcher.submit(*rows([v]), None, last_y) for v in range(5)))
+
+    assert asyncio.run(main()) == [[0.0], [1.0], [2.0], [3.0], [4.0]]
+    assert [n for n, _ in predict.calls] == [5]
+
+
+def test_tracks_on_different_roads_go_to_different_calls(make_batcher):
+    predict = RecordingPredict()
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=8)
+    road = np.array([0.0, 3.5, 7.0])
+    got = asyncio.run(batcher.submit(*rows([1, 2, 3]), [None, road, None], last_y))
+    assert got == [1.0, 2.0, 3.0]
+    assert sorted(predict.calls, key=str) == sorted([(2, None), (1, (0.0, 3.5, 7.0))], key=str)
+
+
+def test_a_full_queue_refuses_at_once(make_batcher):
+    gate = threading.Event()
+    predict = RecordingPredict(gate)
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=1, queue_limit_tracks=2)
+
+    async def main():
+        first = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
+        await asyncio.to_thread(predict.entered.wait, 5.0)  # the worker holds it
+        queued = asyncio.ensure_future(batcher.submit(*rows([1, 2]), None, last_y))
+        await asyncio.sleep(0.01)
+        assert batcher.queued_tracks == 2
+        with pytest.raises(Overloaded) as refused:
+            await batcher.submit(*rows([3]), None, last_y)
+        gate.set()
+        return refused.value, await first, await queued
+
+    refused, first, queued = asyncio.run(main())
+    assert refused.headers() == {"Retry-After": "1"}
+    assert (first, queued) == ([0.0], [1.0, 2.0])
+
+
+def test_a_failing_batch_fails_its_submissions_only(make_batcher):
+    batcher = make_batcher(RecordingPredict(fail_on=13.0), workers=1, max_batch_tracks=1)
+
+    async def main():
+        return await asyncio.gather(
+            batcher.submit(*rows([13]), None, last_y), batcher.submit(*rows([14]), None, last_y), return_exceptions=True
+        )
+
+    bad, good = asyncio.run(main())
+    assert isinstance(bad, RuntimeError) and good == [14.0]
+
+
+def test_closing_refuses_what_is_still_queued(make_batcher):
+    gate = threading.Event()
+    predict = RecordingPredict(gate)
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=1)
+
+    async def main():
+        running = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
+        await asyncio.to_thread(predict.entered.wait, 5.0)
+        queued = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
+        await asyncio.sleep(0.01)
+        closer = asyncio.get_running_loop().run_in_executor(None, batcher.close)
+        await asyncio.sleep(0.05)
+        gate.set()
+        await closer
+        return await asyncio.gather(running, queued, return_exceptions=True)
+
+    running, queued = asyncio.run(main())
+    assert running == [0.0]  # a batch already running finishes
+    assert isinstance(queued, ShuttingDown)
+    with pytest.raises(ShuttingDown):
+        asyncio.run(batcher.submit(*rows([2]), None, last_y))
