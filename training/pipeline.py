@@ -84,10 +84,17 @@ def train_and_export(
     if min(counts["train"]["windows"], counts["val"]["windows"]) == 0:
         raise SystemExit("not enough vehicles for a train / val / test split: give more data")
     inputs = {name: network_inputs(w) for name, w in splits.windows.items() if name in ("train", "val")}
+    # The intention network also learns from the windows ending every 0.1 s in the 5 s before
+    # each crossing of its split (not just every 1 s): lane changes are rare, and these give it
+    # ten times more change examples, and the hard keep examples just before a change begins.
+    intention_inputs = {
+        name: network_inputs(WindowSet.concatenate([splits.windows[name], splits.event_windows[name]]))
+        for name in ("train", "val")
+    }
 
     log_path = out_dir.parent / f".{out_dir.name}.{TRAINING_LOG}"
     log = EpochLog(log_path)
-    intention_net, intention_summary = train_intention(inputs["train"], inputs["val"], config, log)
+    intention_net, intention_summary = train_intention(intention_inputs["train"], intention_inputs["val"], config, log)
     trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
     ablation_net, ablation_summary = train_trajectory(
         inputs["train"], inputs["val"], config, log, with_intention=False

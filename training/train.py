@@ -38,7 +38,11 @@ class TrainConfig:
     lr_patience: int = 1
     lateral_loss_weight: float = 4.0  # lateral errors are ~10x smaller; weight them so they count
     class_weight_power: float = 0.5  # 1.0: inverse frequency; 0.5: its square root; 0: none
-    max_minutes_per_network: float = 12.0  # wall-clock cap per network (the default model's budget)
+    max_minutes_per_network: float = 9.0  # wall-clock cap per network (the default model's budget)
+    # An epoch is a fresh random draw of at most this many training windows: congested traffic
+    # gives hundreds of thousands of near-identical keep windows, and the 30-minute budget on
+    # 2 cores is better spent on more, shorter epochs (more learning-rate and stopping decisions).
+    max_windows_per_epoch: int = 40000
     threads: int = 2
 
 
@@ -72,9 +76,11 @@ def class_weights(labels: np.ndarray, power: float) -> np.ndarray:
     return weights / weights.mean()
 
 
-def _batches(n: int, batch_size: int, rng: np.random.Generator | None):
-    order = rng.permutation(n) if rng is not None else np.arange(n)
-    for start in range(0, n, batch_size):
+def _batches(n: int, batch_size: int, rng: np.random.Generator | None, limit: int | None = None):
+    """Index batches over n rows: shuffled (and at most `limit` rows, a fresh draw each call)
+    when rng is given, in order otherwise."""
+    order = rng.permutation(n)[:limit] if rng is not None else np.arange(n)
+    for start in range(0, order.size, batch_size):
         yield order[start : start + batch_size]
 
 
@@ -100,7 +106,7 @@ def _fit(
         model.train()
         total, seen = 0.0, 0
         bar = tqdm(
-            list(_batches(n_train, config.batch_size, rng)), desc=f"{label} epoch {epoch + 1}", leave=False
+            list(_batches(n_train, config.batch_size, rng, config.max_windows_per_epoch)), desc=f"{label} epoch {epoch + 1}", leave=False
         )
         for idx in bar:
             optimiser.zero_grad()
@@ -108,7 +114,7 @@ def _fit(
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             optimiser.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
             seen += len(idx)
             bar.set_postfix(loss=f"{total / seen:.4f}")
         model.eval()
@@ -185,8 +191,8 @@ def train_trajectory(
     x_scale = float(np.std(x_dev_train[:, -1] - last_x_dev))
     model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]))
     time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
-    time_t = torch.as_tensor(time_s, dtype=torch.float32)
-    K_t = torch.as_tensor(K, dtype=torch.float32)
+    time_t = torch.tensor(time_s, dtype=torch.float32)  # a copy: the core's arrays are read-only
+    K_t = torch.tensor(K, dtype=torch.float32)
     data = {}
     for split, d in (("train", train), ("val", val)):
         f, x_dev = pick(d)

@@ -1,0 +1,76 @@
+"""The offline pipeline end to end on a tiny real SUMO run: synth -> train -> export -> evaluate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.core.contract import contract_dict
+from app.core.manifest import load_manifest
+from app.predictor import Predictor
+
+pytestmark = pytest.mark.slow
+
+METHODS = ("model", "constant_velocity", "constant_acceleration", "kalman", "no_intention")
+
+
+@pytest.fixture(scope="module")
+def tiny_sumo(tmp_path_factory):
+    """A few simulated minutes of the I-80 twin (both regimes), written by `trajpred synth`."""
+    out = tmp_path_factory.mktemp("sumo")
+    args = ["synth", "--out-dir", str(out), "--minutes-transitional", "3", "--minutes-congested", "1.5"]
+    assert main(args + ["--warmup-s", "150", "--seed", "3"]) == 0
+    return sorted(str(p) for p in out.glob("*.txt"))
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_sumo, tmp_path_factory):
+    model_dir = tmp_path_factory.mktemp("store") / "tiny" / "1"
+    args = ["train", "--data", *tiny_sumo, "--out", str(model_dir), "--max-epochs", "2"]
+    assert main(args + ["--minutes-per-network", "1"]) == 0
+    return model_dir
+
+
+def test_training_exports_a_servable_self_describing_model(trained):
+    manifest = load_manifest(trained)
+    assert manifest["contract"] == contract_dict()
+    assert manifest["trained_on"]["kind"] == "simulated"
+    assert "not real NGSIM" in manifest["trained_on"]["description"]
+    assert manifest["parity"]["max_abs_diff"]["intention"] <= 1e-4
+    assert manifest["parity"]["max_abs_diff"]["trajectory"] <= 1e-4
+    assert (trained / "training_log.jsonl").read_text().count("\n") >= 3
+    for key in ("normalisation", "training", "data_split", "code_revision", "created"):
+        assert manifest[key], key
+    predictor = Predictor(trained)
+    t = np.arange(50) * 0.1
+    out = predictor.predict(np.full((2, 50), 9.0), np.tile(15.0 * t, (2, 1)))
+    assert out.probabilities.shape == (2, 3) and np.allclose(out.probabilities.sum(axis=1), 1.0, atol=1e-5)
+    assert np.all(np.isfinite(out.mode_x)) and np.all(np.isfinite(out.mode_y))
+
+
+def test_report_holds_every_method_and_the_intention_metrics(trained):
+    metrics = json.loads((trained / "report" / "metrics.json").read_text())
+    for method in METHODS:
+        for key in ("rmse_lon_m", "rmse_lat_m", "rmse_m"):
+            values = metrics[method][key]
+            assert len(values) == 5 and all(np.isfinite(values)), (method, key)
+        # Errors grow with the horizon for every method on real traffic.
+        assert metrics[method]["rmse_m"][4] > metrics[method]["rmse_m"][0], method
+    assert set(metrics["intention"]) >= {"accuracy", "macro_f1", "per_class", "confusion_matrix"}
+    assert metrics["counts"]["events"] > 0 and metrics["counts"]["windows"] > 0
+    assert set(metrics["anticipation"]) >= {"median_s", "p10_s", "recognised_before_crossing"}
+    assert load_manifest(trained)["metrics"] == metrics
+    report = (trained / "report" / "report.md").read_text()
+    assert "## Goals" in report and "simulated" in report
+    for png in ("rmse.png", "intention_vs_time.png", "examples.png"):
+        assert (trained / "report" / png).stat().st_size > 10_000, png
+
+
+def test_evaluate_reproduces_the_training_report(trained, tiny_sumo, tmp_path):
+    assert main(["evaluate", "--model", str(trained), "--data", *tiny_sumo, "--out", str(tmp_path)]) == 0
+    again = json.loads((tmp_path / "metrics.json").read_text())
+    first = json.loads((trained / "report" / "metrics.json").read_text())
+    assert again["model"] == first["model"] and again["intention"] == first["intention"]
