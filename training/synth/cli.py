@@ -9,6 +9,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: importing this module must stay cheap
+    from training.data.tracks import Recording
+    from training.synth.demand import Regime
+    from training.synth.simulate import RegimeResult
 
 MANIFEST_NAME = "synth_manifest.json"
 
@@ -31,7 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--warmup-s",
         type=float,
         default=None,
-        help="override both regimes' unrecorded warm-up, s (default: 240 transitional, 360 congested)",
+        help="override both regimes' unrecorded warm-up, s (default: each regime's own, 240 s)",
     )
     parser.add_argument("--jobs", type=int, default=2, help="parallel simulations (at most one per regime)")
     parser.add_argument(
@@ -39,14 +45,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _simulate_job(regime, regime_index: int, seed: int, work_dir: str, noise_m: float):
+def _simulate_job(regime: Regime, regime_index: int, seed: int, work_dir: str, noise_m: float) -> RegimeResult:
     """Process-pool entry point: one regime in one fresh process."""
     from training.synth.simulate import simulate_regime
 
     return simulate_regime(regime, regime_index, seed, Path(work_dir), noise_m=noise_m)
 
 
-def _write_job(recording, path: str, fmt: str) -> None:
+def _write_job(recording: Recording, path: str, fmt: str) -> None:
     """Process-pool entry point: writes one NGSIM file."""
     from training.data.ngsim import write_ngsim
 
@@ -72,12 +78,17 @@ def run(args: argparse.Namespace) -> int:
     from training.synth.simulate import LANE_CHANGE_DEBOUNCE_STEPS, SumoOptions
 
     t0 = time.perf_counter()
-    regimes = [r for r in (transitional(args.minutes_transitional), congested(args.minutes_congested)) if r.minutes > 0]
+    # Each regime keeps its index (and so its seeds) whether or not the other one runs.
+    regimes = [
+        (i, r)
+        for i, r in enumerate((transitional(args.minutes_transitional), congested(args.minutes_congested)))
+        if r.minutes > 0
+    ]
     if not regimes:
         print("trajpred synth: nothing to simulate (both regimes have 0 minutes)")
         return 2
     if args.warmup_s is not None:
-        regimes = [dataclasses.replace(r, warmup_s=args.warmup_s) for r in regimes]
+        regimes = [(i, dataclasses.replace(r, warmup_s=args.warmup_s)) for i, r in regimes]
     if args.noise_m < 0:
         print(f"trajpred synth: --noise-m must be >= 0, got {args.noise_m}")
         return 2
@@ -90,10 +101,13 @@ def run(args: argparse.Namespace) -> int:
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(regimes))), mp_context=context) as pool:
             futures = [
-                pool.submit(_simulate_job, r, i, args.seed, str(work_root / r.name), args.noise_m)
-                for i, r in enumerate(regimes)
+                pool.submit(_simulate_job, r, i, args.seed, str(work_root / r.name), args.noise_m) for i, r in regimes
             ]
-            results = [f.result() for f in futures]
+            try:
+                results = [f.result() for f in futures]
+            except Exception as error:  # a SUMO or netconvert failure: one line, not a traceback
+                print(f"trajpred synth: simulation failed: {error}")
+                return 1
 
             # Unique ids across the files: each regime's ids (1..n) shift past the previous ones.
             offset = 0
@@ -128,7 +142,10 @@ def run(args: argparse.Namespace) -> int:
             "layout": {r.regime.name: r.layout.as_dict() for r in results},
             "sumo": dataclasses.asdict(SumoOptions()),
             "lane_change_model": "SL2015 (sublane)",
-            "warmup": "each regime simulates warmup_s before the first recorded frame; nothing of it is written",
+            "warmup": (
+                "each regime is simulated for its warmup_s before the first recorded frame, so that the "
+                "road has filled (and, congested, the queue has reached the segment); none of it is written"
+            ),
             "lane_change_count": (
                 f"per track, from Lane_ID changes; a lane must be held {LANE_CHANGE_DEBOUNCE_STEPS} steps "
                 "to count; left = towards Lane_ID 1"

@@ -99,7 +99,7 @@ def _fmt(value: float) -> str:
 def _action_step(rng: np.random.Generator, tau_s: float) -> str:
     # s, how often a driver revises speed and lane (positions still move every 0.1 s step).
     # Human reaction times are 0.5-1 s; deciding every step would be unrealistically alert and
-    # cost four times the simulation time. Whole steps only, and never above the driver's tau:
+    # cost three to four times the simulation time. Whole steps only, and never above the driver's tau:
     # Krauss is collision-free only while its headway covers the reaction time.
     options = [a for a in (0.5, 0.6, 0.7, 0.8, 0.9, 1.0) if a <= tau_s] or [0.5]
     return f"{rng.choice(options):.1f}"
@@ -108,7 +108,7 @@ def _action_step(rng: np.random.Generator, tau_s: float) -> str:
 def _car_profile(rng: np.random.Generator) -> dict[str, str]:
     tau = rng.uniform(0.8, 1.6)  # s, desired time headway
     # Ranges are chosen around SUMO's defaults so that the mean driver is an ordinary one and the
-    # tails are the timid and the pushy drivers that make real lane-change data varied.
+    # tails are the timid and the assertive drivers that make real lane-change data varied.
     return {
         "vClass": "passenger",
         "length": _fmt(np.clip(rng.normal(4.7, 0.45), 3.8, 5.8)),  # m
@@ -128,6 +128,8 @@ def _car_profile(rng: np.random.Generator) -> dict[str, str]:
         # right ten times less likely than to the left; 0.3-1 is closer to symmetric.
         "lcSpeedGainRight": _fmt(rng.uniform(0.3, 1.0)),
         "lcAssertive": _fmt(rng.uniform(0.8, 1.6)),
+        # No pushy drivers: with lcPushy > 0, SL2015 makes the pushed neighbour dodge by up to a
+        # sublane in one 0.1 s step (ten times more lateral jumps of ~0.9 m) and causes collisions.
         "lcPushy": "0.000",
         "lcSublane": _fmt(rng.uniform(0.5, 1.5)),
         "lcImpatience": _fmt(rng.uniform(0.0, 0.8)),

@@ -4,18 +4,24 @@ The road runs straight along SUMO's +x axis, so the conversion to the NGSIM fram
 a sign flip (see `BuiltNetwork`). Longitudinal positions below are in the study frame: metres
 from the study segment's entry, growing in the direction of travel.
 
-    y (m):  -700                 0          260        500  560        800        1100
-            upstream ---------- gore -- aux --|-- main ----|---|-- down ---|-- bneck --|
-                 6 lanes     ramp ↗   7 lanes   6 lanes        ↘ off-ramp   fewer lanes
+    y (m): -250          0              260            500   560    610     680
+           |-- upstream --|---- aux -------|---- main ------|-----|-down-|-bneck-|
+               6 lanes   gore   7 lanes         6 lanes         diverge
+                    ramp ↗                                        ↘ off-ramp
 
+- Vehicles are inserted 250 m before the entry and settle there (longer costs simulation time
+  in the congested regime, where all of it is queue).
 - The on-ramp joins at the gore, at the segment's entry, as a 7th (auxiliary) lane on the
   right, so ramp vehicles enter the study segment in lane 7 as on I-80 and merge inside it;
   the auxiliary lane ends at 260 m and its vehicles must have merged left by then. (With the
   gore upstream of the entry, SUMO's drivers merge at once and the segment sees few merges.)
-- An off-ramp leaves from the rightmost through lane 60 m past the segment: exiting vehicles
-  move right inside the segment (the right-hand changes that free flow lacks otherwise).
-- A downstream bottleneck (a lane drop with a lower speed limit) sets the capacity; the
-  congested regime's demand exceeds it, so the queue spills back through the study segment.
+- An off-ramp leaves from the rightmost lane 60 m past the segment: exiting vehicles move right
+  inside the segment, which gives right-hand changes that the merge alone does not.
+- The last stretch is the downstream bottleneck: a lower speed limit on all six lanes (like the
+  queue from the Bay Bridge toll plaza past I-80's study area). Its capacity is set per regime;
+  when demand exceeds it the queue spills back through the segment. Not a lane drop: SUMO's
+  drivers then leave the doomed lanes for strategic reasons and come back for speed gain, over
+  and over, a ping-pong that real data does not show.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import subprocess
 import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
 
 LANE_WIDTH_M = 3.6576
 """12 ft, I-80's lane width; the SUMO lanes and the NGSIM reader's markings share it."""
@@ -54,7 +62,6 @@ class NetworkLayout:
     offramp_m: float = 560.0
     bottleneck_m: float = 610.0
     end_m: float = 680.0
-    bottleneck_lanes: int = 6
     speed_limit_ms: float = 29.06  # 65 mph
     ramp_speed_ms: float = 20.0
     offramp_speed_ms: float = 18.0
@@ -78,7 +85,9 @@ class BuiltNetwork:
     entry_sumo_x: float
     left_edge_sumo_y: float
 
-    def to_study_frame(self, sumo_x, sumo_y):
+    def to_study_frame(
+        self, sumo_x: float | np.ndarray, sumo_y: float | np.ndarray
+    ) -> tuple[float | np.ndarray, float | np.ndarray]:
         """Maps SUMO positions (m, scalars or arrays) to NGSIM (x lateral, y longitudinal) in m."""
         return self.left_edge_sumo_y - sumo_y, sumo_x - self.entry_sumo_x
 
@@ -145,26 +154,21 @@ def _plain_xml(layout: NetworkLayout, work_dir: Path) -> tuple[Path, Path, Path]
     ox1, oy1 = nodes["n_off"]
     shape = f"{layout.offramp_m:.2f},{-n * w:.4f} {layout.offramp_m + 40.0:.2f},{-n * w:.4f} {ox1:.2f},{oy1:.2f}"
     edge(OFFRAMP, "n_diverge", "n_off", 1, layout.offramp_speed_ms, shape)
-    edge(BOTTLENECK, "n_bneck", "n_end", layout.bottleneck_lanes, layout.bottleneck_speed_ms)
+    edge(BOTTLENECK, "n_bneck", "n_end", n, layout.bottleneck_speed_ms)
 
     # Explicit connections (SUMO lane 0 is the rightmost), so netconvert guesses nothing.
     con = ET.Element("connections")
 
     def connect(a: str, b: str, from_lane: int, to_lane: int) -> None:
-        ET.SubElement(
-            con, "connection", attrib={"from": a, "to": b}, fromLane=str(from_lane), toLane=str(to_lane)
-        )
+        ET.SubElement(con, "connection", attrib={"from": a, "to": b}, fromLane=str(from_lane), toLane=str(to_lane))
 
     for i in range(n):
         connect(UPSTREAM, AUX, i, i + 1)  # the through lanes shift up by one beside the new lane
         connect(AUX, MAIN, i + 1, i)  # the auxiliary lane (0) has no successor: it ends
         connect(MAIN, DOWN, i, i)
+        connect(DOWN, BOTTLENECK, i, i)
     connect(RAMP, AUX, 0, 0)
     connect(MAIN, OFFRAMP, 0, 0)
-    # The lane drop: the right lanes end at the bottleneck, the left ones continue.
-    drop = n - layout.bottleneck_lanes
-    for i in range(drop, n):
-        connect(DOWN, BOTTLENECK, i, i - drop)
 
     paths = work_dir / "twin.nod.xml", work_dir / "twin.edg.xml", work_dir / "twin.con.xml"
     for root, path in zip((nod, edg, con), paths, strict=True):
@@ -216,9 +220,7 @@ def _measure_frame(net_file: Path, layout: NetworkLayout) -> tuple[float, float]
         ys = {round(y, 3) for _, y in points}
         if len(ys) != 1:
             raise RuntimeError(f"lane {lane.get('id')} is not parallel to the x axis: {points}")
-        if (
-            abs(float(lane.get("width", layout.lane_width_m)) - layout.lane_width_m) > 1e-2
-        ):  # the net file rounds to cm
+        if abs(float(lane.get("width", layout.lane_width_m)) - layout.lane_width_m) > 1e-2:  # the net file rounds to cm
             raise RuntimeError(f"lane {lane.get('id')} has width {lane.get('width')}")
         centres.append(points[0][1])
     leftmost = centres[-1]  # SUMO numbers lanes from the right

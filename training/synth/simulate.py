@@ -17,11 +17,12 @@ import numpy as np
 
 from app.core.contract import DT_S
 from app.core.road import current_lane
+from training.data.roads import I80
 from training.data.tracks import Recording, Road, Track
 from training.synth.demand import NGSIM_CLASS_OF_TYPE_PREFIX, Regime, write_routes
 from training.synth.network import BuiltNetwork, NetworkLayout, build_network
 
-LATERAL_RESOLUTION_M = float(__import__("os").environ.get("SYNTH_LATRES", "0.9144"))
+LATERAL_RESOLUTION_M = 0.9144
 """Sublane width of SL2015 (3 ft): exactly 4 sublanes per 12 ft lane, so sublane borders fall on
 the lane markings. Without a lateral resolution SUMO moves a vehicle a whole lane in one step."""
 
@@ -91,17 +92,11 @@ def regime_seed(seed: int, regime_index: int, purpose: int = 0) -> int:
 
 
 def road_of(layout: NetworkLayout) -> Road:
-    """The twin's road as lane markings in the NGSIM frame (m): left edge 0, auxiliary lane last."""
-    try:
-        from training.data.roads import I80  # the reader's I-80; the twin is built to match it
-    except ImportError:  # pragma: no cover - only while the reader is not installed
-        I80 = None
-    markings = tuple(round(k * layout.lane_width_m, 6) for k in range(layout.main_lanes + 2))
-    if I80 is not None:
-        if len(I80.markings) != len(markings) or not np.allclose(I80.markings, markings, atol=1e-3):
-            raise RuntimeError(f"the twin's lanes {markings} do not match the reader's I-80 {I80.markings}")
-        return I80
-    return Road("i80", markings)
+    """The twin's road in the NGSIM frame: the reader's I-80, after checking the lanes agree."""
+    markings = tuple(k * layout.lane_width_m for k in range(layout.main_lanes + 2))  # m
+    if len(I80.markings) != len(markings) or not np.allclose(I80.markings, markings, atol=1e-3):
+        raise RuntimeError(f"the twin's lane markings {markings} do not match the reader's I-80 {I80.markings}")
+    return I80
 
 
 def lane_changes(lane_id: np.ndarray, debounce_steps: int = LANE_CHANGE_DEBOUNCE_STEPS) -> tuple[int, int]:
@@ -224,11 +219,12 @@ def simulate_regime(
         s_x, s_y = array("d"), array("d")
         x_lo = built.entry_sumo_x
         x_hi = built.entry_sumo_x + layout.study_length_m
-        teleports = collisions = 0
+        teleports = collision_steps = 0  # over the whole network, recorded period only
         for k in range(1, record_steps + 1):
             libsumo.simulationStep()
             teleports += libsumo.simulation.getStartingTeleportNumber()
-            collisions += libsumo.simulation.getCollidingVehiclesNumber()
+            # With collision.action 'warn' an overlap is reported again every step it lasts.
+            collision_steps += libsumo.simulation.getCollidingVehiclesNumber()
             seen = libsumo.poi.getContextSubscriptionResults("study_centre")
             # Sorted, so that ids given to vehicles entering in the same step do not depend on
             # the dictionary's order.
@@ -269,7 +265,7 @@ def simulate_regime(
         warmup_s=warmup_steps * options.step_length_s,
         recorded_s=record_steps * options.step_length_s,
         teleports=teleports,
-        collisions=collisions,
+        collision_vehicle_steps=collision_steps,
         simulation_wall_s=round(sim_wall_s, 2),
         sumo_version=sumo_version,
     )
