@@ -80,9 +80,7 @@ def test_constant_acceleration_track_integrates_back_exactly():
         v += a * dt
         y += v * dt
         expected.append(y)
-    got = kinematics.integrate_longitudinal(
-        np.array([37.0]), np.array([22.0]), np.full((1, HORIZON_STEPS), a), dt
-    )
+    got = kinematics.integrate_longitudinal(np.array([37.0]), np.array([22.0]), np.full((1, HORIZON_STEPS), a), dt)
     assert np.allclose(got[0], expected, atol=1e-9)
 
 
