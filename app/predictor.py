@@ -40,6 +40,8 @@ def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort
     Spinning is off: with spare threads spinning, single-track calls showed p99 spikes of several
     ms on these 2-core machines (shared/docs/anchors.md).
     """
+    # A prediction service sends nothing anywhere: ORT's usage telemetry is off, on any host.
+    ort.disable_telemetry_events()
     options = ort.SessionOptions()
     options.intra_op_num_threads = intra_op_threads
     options.inter_op_num_threads = inter_op_threads
