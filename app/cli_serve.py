@@ -33,6 +33,8 @@ OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("host", str, "address to listen on (default 127.0.0.1)"),
     ("port", int, "TCP port (default 8000)"),
     ("log_level", str, "critical, error, warning, info (default) or debug"),
+    ("api_key", str, "require this key on /v1 and the stream (prefer the environment: argv is visible to ps)"),
+    ("cors_origins", str, "comma-separated origins allowed by CORS (default: none, CORS off)"),
 )
 
 WS_HARD_LIMIT_FACTOR = 4

@@ -98,6 +98,16 @@ class PayloadTooLarge(ServiceError):
     code = "payload_too_large"
 
 
+class Unauthorized(ServiceError):
+    """No API key, or the wrong one, on a route that requires it (see app/security.py)."""
+
+    status = 401
+    code = "unauthorized"
+
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": "Bearer"}
+
+
 class NotFound(ServiceError):
     """No route at this path."""
 
@@ -199,4 +209,9 @@ async def handle_service_error(request: Request, exc: Exception) -> Response:
         # A bug: log it with its traceback once, answer without leaking internals.
         logger.exception("unhandled error on %s %s", request.method, request.url.path)
         error = ServiceError("internal error")
-    return error_response(error)
+    response = error_response(error)
+    if isinstance(exc, HTTPException) and exc.headers:
+        # Starlette's own headers, such as the Allow of a 405 (required by RFC 9110), survive
+        # the translation into our envelope.
+        response.headers.update(exc.headers)
+    return response

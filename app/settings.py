@@ -7,13 +7,14 @@ routes receive them through FastAPI's dependency injection so tests can pass the
 
 from __future__ import annotations
 
+import json
 import re
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.core.manifest import MANIFEST_FILE
 
@@ -42,7 +43,9 @@ class Settings(BaseSettings):
         default=None,
         description="Explicit model directory (with manifest.json); overrides the model store lookup.",
     )
-    model_store: Path = Field(default_factory=default_model_store, description="Model repository laid out as <name>/<version>/.")
+    model_store: Path = Field(
+        default_factory=default_model_store, description="Model repository laid out as <name>/<version>/."
+    )
     model_name: str | None = Field(
         default=None, description="Model name in the store; needed only if the store holds several."
     )
@@ -90,6 +93,32 @@ class Settings(BaseSettings):
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         default="info", description="Log level of the service and of uvicorn."
     )
+
+    # Access (app/security.py). SecretStr: the key never shows in a repr, a log line or an error.
+    api_key: SecretStr | None = Field(
+        default=None, description="If set, every /v1 route and the stream require this key; empty means unset."
+    )
+    # NoDecode: read "https://a,https://b" as given rather than as JSON (see _split_origins).
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Origins allowed by CORS, comma-separated; empty (default): no CORS."
+    )
+
+    @field_validator("api_key", mode="before")
+    @classmethod
+    def _empty_key_is_unset(cls, value: Any) -> Any:
+        # TRAJPRED_API_KEY= (set but empty) must not turn on a check that "" would pass.
+        return None if value == "" else value
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: Any) -> Any:
+        # The environment and the command line give one string: a JSON list or comma-separated.
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                return json.loads(text)
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value
 
     @model_validator(mode="after")
     def _queue_holds_largest_submission(self) -> Settings:
