@@ -15,6 +15,7 @@ import torch
 from app.core.contract import INTENTIONS, KEEP, LEFT, RIGHT
 from app.core.manifest import load_manifest
 from training import plots
+from training.calibrate import apply_shift, choose_shift, log_prior_ratio
 from training.data.labels import LabelConfig
 from training.data.stats import dataset_statistics
 from training.data.windows import WindowConfig, WindowSet
@@ -33,12 +34,8 @@ def code_revision() -> str:
     """The git commit of this code, with '+dirty' if the tree has changes; 'unknown' outside git."""
     root = Path(__file__).resolve().parents[1]
     try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True
-        ).stdout
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True).stdout
         return rev.stdout.strip() + ("+dirty" if dirty.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -95,10 +92,16 @@ def train_and_export(
     log_path = out_dir.parent / f".{out_dir.name}.{TRAINING_LOG}"
     log = EpochLog(log_path)
     intention_net, intention_summary = train_intention(intention_inputs["train"], intention_inputs["val"], config, log)
-    trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
-    ablation_net, ablation_summary = train_trajectory(
-        inputs["train"], inputs["val"], config, log, with_intention=False
+    # Back from the training prior (weights, extra change windows) to that of windows every 1 s.
+    log_ratio = log_prior_ratio(
+        intention_inputs["train"].intention, intention_summary["class_weights"], inputs["train"].intention
     )
+    calibration = choose_shift(intention_net, log_ratio, inputs["val"].intention_features, inputs["val"].intention)
+    apply_shift(intention_net, calibration["shift"])
+    intention_summary["prior_shift"] = calibration
+    print(f"intention prior shift: alpha {calibration['alpha']} (val macro-F1 {calibration['val_macro_f1']})")
+    trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
+    ablation_net, ablation_summary = train_trajectory(inputs["train"], inputs["val"], config, log, with_intention=False)
 
     roads = {r.road.name: list(r.road.markings) for r in splits.recordings}
     if len(roads) > 1:
@@ -138,9 +141,7 @@ def train_and_export(
         "metrics": {},
     }
     parity_inputs = inputs["val"].trajectory_features[:64]
-    write_model_dir(
-        out_dir, intention_net, trajectory_net, manifest, parity_inputs, {"no_intention": ablation_net}
-    )
+    write_model_dir(out_dir, intention_net, trajectory_net, manifest, parity_inputs, {"no_intention": ablation_net})
     shutil.move(str(log_path), out_dir / TRAINING_LOG)
     print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
