@@ -1,0 +1,210 @@
+"""Overload a real `trajpred serve` past its capacity, for a bounded time, on loopback only.
+
+    python scripts/overload.py [--model-dir DIR] [--seconds 20] [--factor 2.5]
+
+1. Measures capacity: closed-loop clients sending 64-track requests for a few seconds.
+2. Sends requests open-loop at `factor` x that rate for `seconds`: the service must answer 503
+   with Retry-After at once for what it cannot take, rather than queue without bound.
+3. After the load stops, sends single requests and reports how soon latency is back to normal.
+
+Checks, each printed as held / BROKEN (exit code 1 if any broke): every request got exactly one
+answer (200 or 503, nothing lost, no transport error); every 200 answers its own request's tracks
+in order (track ids are unique per request, so an answer given twice or to the wrong request
+would show); 503s carry Retry-After and come fast; resident memory stays bounded; latency
+recovers within seconds. Every loop is bounded in count and time; traffic goes to 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.load import history_tracks  # noqa: E402
+from benchmarks.server import ServerProcess, free_port, service_command, usable_cores  # noqa: E402
+
+TRACKS_PER_REQUEST = 64
+MAX_IN_FLIGHT = 512  # client-side cap on open requests, far above what the server admits
+FAST_503_MS = 1000.0  # a refusal must beat the time a driving stack would wait for an answer
+RSS_LIMIT_MB = 400.0  # "bounded": the idle server is ~170 MB; unbounded queueing would pass this
+
+
+def body_for(request_id: int, markings: list[float]) -> tuple[bytes, list[str]]:
+    """A 64-track request whose track ids name the request: (JSON body, expected ids in order)."""
+    tracks = history_tracks(TRACKS_PER_REQUEST, markings, seed=request_id % 50)
+    ids = [f"r{request_id}-t{i}" for i in range(len(tracks))]
+    for track, track_id in zip(tracks, ids, strict=True):
+        track["track_id"] = track_id
+    return json.dumps({"tracks": tracks}).encode(), ids
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+async def measure_capacity(url: str, markings: list[float], seconds: float, clients: int = 8) -> float:
+    """Requests/s that closed-loop clients get answered (200) in `seconds`."""
+    done = 0
+    deadline = time.monotonic() + seconds
+    async with httpx.AsyncClient(base_url=url, timeout=30.0) as client:
+
+        async def loop(k: int) -> None:
+            nonlocal done
+            i = 0
+            while time.monotonic() < deadline:
+                body, _ = body_for(10_000_000 + k * 100_000 + i, markings)
+                r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
+                done += r.status_code == 200
+                i += 1
+
+        await asyncio.gather(*(loop(k) for k in range(clients)))
+    return done / seconds
+
+
+async def overload(url: str, pid: int, markings: list[float], rate: float, seconds: float) -> dict:
+    """Open-loop requests at `rate`/s for `seconds`; every answer checked against its request."""
+    results: list[dict] = []
+    rss: list[float] = []
+    in_flight = asyncio.Semaphore(MAX_IN_FLIGHT)
+    bodies = [body_for(i, markings) for i in range(50)]  # pre-serialised; ids rewritten below
+    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT, max_keepalive_connections=MAX_IN_FLIGHT)
+
+    async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as client:
+
+        async def one(request_id: int) -> None:
+            template, template_ids = bodies[request_id % len(bodies)]
+            # Unique ids per request: the template's ids "r<k>-" become "r<request_id>-".
+            prefix = f"r{request_id % len(bodies)}-"
+            body = template.replace(f'"{prefix}'.encode(), f'"q{request_id}-'.encode())
+            ids = [f"q{request_id}-" + t[len(prefix) :] for t in template_ids]
+            started = time.monotonic()
+            try:
+                r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
+            except httpx.HTTPError as exc:
+                results.append({"id": request_id, "status": "transport", "error": repr(exc)})
+                return
+            finally:
+                in_flight.release()
+            entry = {"id": request_id, "status": r.status_code, "latency_s": time.monotonic() - started}
+            if r.status_code == 200:
+                got = [p["track_id"] for p in r.json()["predictions"]]
+                entry["matches"] = got == ids
+            elif r.status_code == 503:
+                entry["retry_after"] = r.headers.get("retry-after")
+            results.append(entry)
+
+        async def sample_rss() -> None:
+            while True:
+                rss.append(rss_mb(pid))
+                await asyncio.sleep(0.25)
+
+        sampler = asyncio.create_task(sample_rss())
+        tasks = []
+        start = time.monotonic()
+        n = int(rate * seconds)
+        for i in range(n):
+            # Open loop: request i is due at start + i / rate, whatever the answers do.
+            delay = start + i / rate - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            await in_flight.acquire()
+            tasks.append(asyncio.create_task(one(i)))
+        await asyncio.wait_for(asyncio.gather(*tasks), timeout=60.0)
+        sampler.cancel()
+    return {"results": results, "sent": n, "rss_mb": rss, "wall_s": time.monotonic() - start}
+
+
+async def recovery(url: str, markings: list[float], seconds: float) -> list[tuple[float, float]]:
+    """(time since load stopped s, single-request latency ms) for `seconds`, one request at a time."""
+    points = []
+    start = time.monotonic()
+    async with httpx.AsyncClient(base_url=url, timeout=30.0) as client:
+        i = 0
+        while time.monotonic() - start < seconds:
+            body, _ = body_for(20_000_000 + i, markings)
+            t0 = time.monotonic()
+            r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
+            if r.status_code == 200:
+                points.append((t0 - start, 1000 * (time.monotonic() - t0)))
+            i += 1
+            await asyncio.sleep(0.05)
+    return points
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model-dir", type=Path, default=None, help="default: the newest model in model_store/")
+    parser.add_argument("--seconds", type=float, default=20.0, help="duration of the overload (at most 120)")
+    parser.add_argument("--factor", type=float, default=2.5, help="offered load / measured capacity")
+    args = parser.parse_args(argv)
+    seconds = min(args.seconds, 120.0)
+    model_dir = args.model_dir or max(p.parent for p in Path("model_store").glob("*/*/manifest.json"))
+    markings = json.loads((model_dir / "manifest.json").read_text())["road"]["markings"]
+
+    port = free_port()
+    log = Path(tempfile.mkdtemp(prefix="trajpred-overload-")) / "server.log"
+    server = ServerProcess("service", service_command(model_dir, port), port, log, usable_cores())
+    with server:
+        server.wait_ready()
+        url = server.url
+        base = asyncio.run(recovery(url, markings, 2.0))
+        normal_ms = statistics.median(ms for _, ms in base)
+        capacity = asyncio.run(measure_capacity(url, markings, 5.0))
+        rate = args.factor * capacity
+        print(
+            f"capacity {capacity:.0f} req/s of {TRACKS_PER_REQUEST} tracks; offering {rate:.0f} req/s for {seconds} s"
+        )
+        run = asyncio.run(overload(url, server.pid, markings, rate, seconds))
+        after = asyncio.run(recovery(url, markings, 5.0))
+        exit_code = server.stop()
+
+    results = run["results"]
+    by_status: dict = {}
+    for r in results:
+        by_status[r["status"]] = by_status.get(r["status"], 0) + 1
+    ok = [r for r in results if r["status"] == 200]
+    refused = [r for r in results if r["status"] == 503]
+    refused_ms = sorted(1000 * r["latency_s"] for r in refused)
+    ok_ms = sorted(1000 * r["latency_s"] for r in ok)
+    recovered_at = next((t for t, ms in after if ms <= 2 * normal_ms), None)
+
+    def pct(values: list[float], q: float) -> float:
+        return values[min(len(values) - 1, int(q * len(values)))] if values else float("nan")
+
+    answered_once = len(results) == run["sent"] and len({r["id"] for r in results}) == run["sent"]
+    checks = [
+        ("every request answered exactly once", answered_once),
+        ("no transport errors (nothing lost)", by_status.get("transport", 0) == 0),
+        ("only 200 or 503", set(by_status) <= {200, 503}),
+        ("every 200 answers its own tracks, in order", all(r["matches"] for r in ok)),
+        ("the service refused part of the overload", len(refused) > 0),
+        ("every 503 carries Retry-After", all(r.get("retry_after") for r in refused)),
+        (f"503s come fast (p99 under {FAST_503_MS:.0f} ms)", pct(refused_ms, 0.99) < FAST_503_MS),
+        (f"peak RSS under {RSS_LIMIT_MB:.0f} MB", max(run["rss_mb"]) < RSS_LIMIT_MB),
+        ("latency back within 2x normal within 5 s", recovered_at is not None),
+        ("server exited cleanly on SIGTERM", exit_code == 0),
+    ]  # fmt: skip
+    print(f"sent {run['sent']} requests in {run['wall_s']:.1f} s; answers by status: {by_status}")
+    print(f"200: p50 {pct(ok_ms, 0.5):.1f} ms, p99 {pct(ok_ms, 0.99):.1f} ms ({len(ok) * TRACKS_PER_REQUEST} tracks)")
+    print(f"503: p50 {pct(refused_ms, 0.5):.1f} ms, p99 {pct(refused_ms, 0.99):.1f} ms")
+    print(f"server RSS during overload: max {max(run['rss_mb']):.0f} MB (start {run['rss_mb'][0]:.0f} MB)")
+    print(f"single-request latency: normal {normal_ms:.1f} ms; after the load, first back under 2x at {recovered_at} s")
+    for text, held in checks:
+        print(f"  {'held  ' if held else 'BROKEN'} {text}")
+    return 0 if all(held for _, held in checks) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
