@@ -157,7 +157,9 @@ class Batcher:
             self._queue.extend(pieces)
             self._queued += n
             self.metrics.queue_tracks.set(self._queued)  # under the lock, or updates could cross
-            self._cond.notify_all()
+            # One worker is enough: it wakes another itself if it leaves work in the queue (_take).
+            # Waking all of them cost each single-track request a futile wake-up per idle worker.
+            self._cond.notify()
         return await job.future
 
     # Worker side ---------------------------------------------------------------------------

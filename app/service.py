@@ -25,7 +25,7 @@ from pydantic_core import to_json
 from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
 
-from app import render
+from app import render, security
 from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, contract_mismatches
 from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
@@ -154,8 +154,10 @@ class Runtime:
         logger.info("serving model %s/%s with %d inference workers", predictor.name, predictor.version, s.workers)
 
     def _refuse(self, reason: str) -> None:
-        self.not_ready_reason = " ".join(reason.split())  # one line, whatever the exception said
-        logger.error("not ready: %s", self.not_ready_reason)
+        one_line = " ".join(reason.split())  # one line, whatever the exception said
+        logger.error("not ready: %s", one_line)
+        # Clients (/readyz, 503 bodies) get the reason without the server's file layout.
+        self.not_ready_reason = security.redact_paths(one_line)
 
 
 # Dependencies --------------------------------------------------------------------------------
@@ -288,11 +290,17 @@ PREDICT_BODY_DOC = {
     responses=error_responses(413, 422, 503),
     openapi_extra=PREDICT_BODY_DOC,
 )
-async def predict(request: Request, settings: SettingsDep, runtime: ReadyRuntimeDep) -> Response:
+async def predict(request: Request) -> Response:
     """Each track: intention probabilities, the most probable intention's trajectory and all
     three modes, in request order. The body is parsed here rather than by FastAPI, straight from
     bytes (see app/validation.py); its schema is PredictRequest."""
+    # No Depends here, unlike the other routes: resolving the runtime and settings dependencies
+    # cost about 0.1 ms per request, more than parsing a one-track body. The runtime is the one
+    # get_runtime would give (this app's), its settings the ones get_app_settings would.
+    runtime: Runtime = request.app.state.runtime
+    runtime.require_ready()
     assert runtime.batcher is not None
+    settings = runtime.settings
     body = await read_body(request, settings.max_body_bytes)
     with runtime.metrics.stage("validate"):
         batch = parse_predict_request(body, runtime.default_markings, settings.max_tracks_per_request)
@@ -404,6 +412,8 @@ def create_app(settings: Settings | None = None, predictor: PredictorLike | None
     app.state.runtime = runtime
     for exc_type in (ServiceError, HTTPException, RequestValidationError, Exception):
         app.add_exception_handler(exc_type, handle_service_error)
+    api_key = settings.api_key.get_secret_value() if settings.api_key is not None else None
+    security.install(app, api_key, settings.cors_origins)  # before metrics, so metrics count refusals
     app.add_middleware(MetricsMiddleware, metrics=runtime.metrics)
     app.include_router(router)
     _add_component_schemas(app)

@@ -72,22 +72,28 @@ def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks:
 
     x = np.array([track.x for track in tracks], dtype=np.float64)
     y = np.array([track.y for track in tracks], dtype=np.float64)
-    _check_on_road(x, markings, default_markings, [t.track_id for t in tracks])
-    return TrackBatch(track_ids=[t.track_id for t in tracks], x=x, y=y, markings=markings)
+    track_ids = [t.track_id for t in tracks]
+    _check_on_road(x, markings, default_markings, track_ids)
+    return TrackBatch(track_ids=track_ids, x=x, y=y, markings=markings)
 
 
 def _check_on_road(
     x: np.ndarray, markings: list[np.ndarray | None], default_markings: np.ndarray, track_ids: list[str]
 ) -> None:
     """Every history on its road (core check), naming the first track that is not."""
-    groups: dict[int, list[int]] = {}
-    for i, m in enumerate(markings):
-        groups.setdefault(id(m), []).append(i)
+    first = markings[0]
+    if all(m is first for m in markings):  # one road for the whole request, the usual case
+        groups: dict[int, list[int] | range] = {id(first): range(len(markings))}
+    else:
+        groups = {}
+        for i, m in enumerate(markings):
+            groups.setdefault(id(m), []).append(i)
     for rows in groups.values():
         m = markings[rows[0]]
         m = default_markings if m is None else m
         try:
-            road.check_on_road(x[rows], m)  # one vectorised check per road: the common, good case
+            # One vectorised check per road: the common, good case (no row copy for a single road).
+            road.check_on_road(x if len(rows) == len(x) else x[rows], m)
         except road.RoadGeometryError:
             for i in rows:  # only on failure: find which track it was
                 try:

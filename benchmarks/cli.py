@@ -1,0 +1,522 @@
+"""`trajpred bench`: the service and the naive baseline, one after the other, on 2 pinned cores.
+
+Each server is started alone (taskset -c 0,1), driven over loopback by the load generator in
+processes of its own (benchmarks/load.py), through every scenario; then its peak RSS is read and
+it is stopped. The table puts both side by side with service / baseline ratios, checks the goals
+of issue 5, and is written to benchmarks/RESULTS.md with the command and the machine at its top.
+A benchmark, not a test: nothing here fails on a time.
+
+    trajpred bench                        # shipped model, 10 s per scenario: about 4 minutes
+    trajpred bench --quick --model-dir D  # a smoke run of a few seconds per scenario
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SHIPPED_MODEL = Path("dual_lstm") / "1"
+"""The shipped model, inside the model store: the default when it is there."""
+
+DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    key: str
+    title: str
+    kind: str  # http | stream
+    concurrency: int = 1  # http: closed-loop clients; stream: connections
+    tracks: int = 1  # http: tracks per request; stream: tracks per connection
+    ws_compression: str = "deflate"  # stream: what the client offers
+
+
+SCENARIOS = (
+    Scenario("single", "single-track POST /v1/predict, 1 client", "http", 1, 1),
+    Scenario("c32", "single-track POST /v1/predict, 32 concurrent clients", "http", 32, 1),
+    Scenario("batch64", "64-track POST /v1/predict, 4 concurrent clients", "http", 4, 64),
+    # Clients offer permessage-deflate as websockets and browsers do by default, and uvicorn
+    # accepts it; the same stream without compression shows what deflating the answers costs.
+    Scenario("ws200", "WS /v1/stream, 1 connection x 200 tracks at 10 Hz", "stream", 1, 200),
+    Scenario("ws200plain", "WS /v1/stream, 1 x 200 tracks at 10 Hz, no compression", "stream", 1, 200, "none"),
+    Scenario("ws10x20", "WS /v1/stream, 10 connections x 20 tracks at 10 Hz", "stream", 10, 20),
+)
+SERVERS = ("service", "baseline")
+STREAM_RATE_HZ = 10.0
+STREAM_GRACE_S = 1.0
+"""A frame not answered within this long after the last frame was due counts as dropped."""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Options only: the heavy imports happen in run()."""
+    parser.add_argument(
+        "--model-dir",
+        type=Path,
+        default=None,
+        help=f"model directory (default: <model store>/{SHIPPED_MODEL}, the shipped model)",
+    )
+    parser.add_argument("--duration-s", type=float, default=10.0, help="measured seconds per scenario (default 10)")
+    parser.add_argument("--warmup-s", type=float, default=1.0, help="unmeasured seconds before each (default 1)")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: 1 s per scenario, 0.3 s warm-up")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results file (default {DEFAULT_OUT})")
+    parser.add_argument(
+        "--client",
+        choices=("auto", "wrk", "python"),
+        default="auto",
+        help="REST load generator: wrk if installed (auto), or the httpx asyncio client",
+    )
+    parser.add_argument("--log-dir", type=Path, default=None, help="server logs (default: a temporary directory)")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the generated tracks")
+
+
+@dataclass
+class ServerRun:
+    """What one server did through every scenario."""
+
+    name: str
+    results: dict[str, dict[str, Any]] = field(default_factory=dict)
+    cpu: dict[str, dict[str, float]] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    peak_rss_bytes: int | None = None
+    ready_s: float | None = None
+    allowed_cpus: str | None = None
+
+
+def run(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from app.core.manifest import ManifestError, load_manifest
+    from app.settings import default_model_store
+    from benchmarks import load
+
+    if args.quick:
+        args.duration_s, args.warmup_s = 1.0, 0.3
+    model_dir = args.model_dir if args.model_dir is not None else default_model_store() / SHIPPED_MODEL
+    try:
+        manifest = load_manifest(model_dir)
+    except ManifestError as exc:
+        hint = "" if args.model_dir is not None else " (the shipped model is not there yet: pass --model-dir)"
+        print(f"trajpred bench: {exc}{hint}", file=sys.stderr)
+        return 2
+    client = args.client
+    if client == "auto":
+        client = "wrk" if load.wrk_available() else "python"
+    elif client == "wrk" and not load.wrk_available():
+        print("trajpred bench: --client wrk but wrk is not installed (apt-get install wrk)", file=sys.stderr)
+        return 2
+
+    with tempfile.TemporaryDirectory(prefix="trajpred-bench-") as tmp:
+        log_dir = args.log_dir if args.log_dir is not None else Path(tmp)
+        context = describe_machine(client)
+        runs = [bench_server(name, model_dir, manifest, client, args, log_dir) for name in SERVERS]
+        context["load_after"] = _loadavg()
+    report = render_report(command_line(), context, manifest, model_dir, runs, args, client)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report)
+    print(report)
+    print(f"written to {args.out}")
+    return 0
+
+
+def command_line() -> str:
+    """How this run was started, as `trajpred bench ...`."""
+    argv = sys.argv[1:]
+    if "bench" in argv:
+        argv = argv[argv.index("bench") + 1 :]
+    return shlex.join(["trajpred", "bench", *argv])
+
+
+def bench_server(
+    name: str, model_dir: Path, manifest: dict, client: str, args: argparse.Namespace, log_dir: Path
+) -> ServerRun:
+    """Starts one server, runs every scenario against it, measures its memory, stops it."""
+    import resource
+    import time
+
+    from benchmarks import load, server
+
+    port = server.free_port()
+    command = server.service_command(model_dir, port) if name == "service" else server.baseline_command(model_dir, port)
+    process = server.ServerProcess(name, command, port, log_dir / f"{name}.log", server.usable_cores())
+    out = ServerRun(name)
+    print(f"[{name}] starting: {shlex.join(command)}", file=sys.stderr)
+    started = time.monotonic()
+    with process:
+        try:
+            process.wait_ready()
+        except server.ServerError as exc:  # e.g. no torch for the baseline: the other server still runs
+            reason = " ".join(str(exc).split())[-600:]
+            out.errors = {scenario.key: f"server did not start: {reason}" for scenario in SCENARIOS}
+            print(f"[{name}] {reason}", file=sys.stderr)
+            return out
+        out.ready_s = time.monotonic() - started
+        out.allowed_cpus = process.allowed_cpus()
+        markings = list(manifest["road"]["markings"])
+        for scenario in SCENARIOS:
+            process.wait_idle()  # a backlog from the previous scenario is not this one's load
+            spec = scenario_spec(scenario, process, client, args, markings)
+            before = (process.cpu_seconds(), server.machine_cpu_busy_seconds(), _children_cpu_s(resource))
+            t0 = time.monotonic()
+            try:
+                timeout = 240.0 + args.warmup_s + args.duration_s
+                out.results[scenario.key] = load.run_in_subprocess(spec, timeout_s=timeout)
+            except Exception as exc:  # recorded and shown; the other scenarios still run
+                out.errors[scenario.key] = f"{type(exc).__name__}: {str(exc).strip()[-600:]}"
+                print(f"[{name}] {scenario.key} failed: {out.errors[scenario.key]}", file=sys.stderr)
+            wall = time.monotonic() - t0
+            server_s = process.cpu_seconds() - before[0]
+            busy_s = server.machine_cpu_busy_seconds() - before[1]
+            client_s = _children_cpu_s(resource) - before[2]
+            out.cpu[scenario.key] = {
+                "server_cores": server_s / wall,
+                "client_cores": client_s / wall,
+                "other_cores": max(0.0, busy_s - server_s - client_s) / wall,
+            }
+            summary = out.results.get(scenario.key, {})
+            print(f"[{name}] {scenario.key}: {_one_line(summary)}", file=sys.stderr)
+        out.peak_rss_bytes = process.peak_rss_bytes()
+    return out
+
+
+def scenario_spec(scenario: Scenario, process, client: str, args: argparse.Namespace, markings: list) -> dict:
+    """The load generator's spec for one scenario against one server."""
+    base = {"markings": markings, "seed": args.seed, "warmup_s": args.warmup_s, "duration_s": args.duration_s}
+    if scenario.kind == "http":
+        return {
+            **base,
+            "kind": "http",
+            "url": process.url + "/v1/predict",
+            "client": client,
+            "concurrency": scenario.concurrency,
+            "tracks_per_request": scenario.tracks,
+        }
+    return {
+        **base,
+        "kind": "stream",
+        "url": f"ws://127.0.0.1:{process.port}/v1/stream",
+        "connections": scenario.concurrency,
+        "tracks_per_connection": scenario.tracks,
+        "rate_hz": STREAM_RATE_HZ,
+        "grace_s": STREAM_GRACE_S,
+        "ws_compression": scenario.ws_compression,
+    }
+
+
+def _children_cpu_s(resource) -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)  # the finished load generators (and wrk)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _one_line(result: dict[str, Any]) -> str:
+    keys = ("requests_per_s", "tracks_per_s", "p50_ms", "p99_ms", "frames", "late", "dropped")
+    return ", ".join(f"{k}={_fmt(result[k])}" for k in keys if k in result) or "no result"
+
+
+# The machine ----------------------------------------------------------------------------------------
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
+
+
+def _version(dist: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return None
+
+
+def describe_machine(client: str) -> dict[str, Any]:
+    """CPU, cores, memory, versions, load: what the numbers depend on."""
+    import os
+    import platform
+    import subprocess
+    from datetime import UTC, datetime
+
+    cpu_model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu_model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem_total_gib = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                mem_total_gib = int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    if client == "wrk":
+        done = subprocess.run(["wrk", "--version"], capture_output=True, text=True)
+        client_desc = " ".join((done.stdout + done.stderr).split()[:2])
+    else:
+        client_desc = f"httpx {_version('httpx')} (asyncio, one connection per client)"
+    try:
+        revision = subprocess.run(
+            ["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        revision = ""
+    return {
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "cpu_model": cpu_model,
+        "cpu_count": os.cpu_count(),
+        "mem_total_gib": mem_total_gib,
+        "kernel": platform.release(),
+        "python": platform.python_version(),
+        "versions": {
+            d: _version(d)
+            for d in ("onnxruntime", "torch", "numpy", "fastapi", "starlette", "uvicorn", "pydantic", "websockets")
+        },
+        "uvloop": _version("uvloop"),
+        "httptools": _version("httptools"),
+        "client": client_desc,
+        "revision": revision or "unknown",
+        "load_before": _loadavg(),
+    }
+
+
+# The report -----------------------------------------------------------------------------------------
+
+
+def _fmt(value: Any, digits: int | None = None) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "∞"
+        if digits is None:
+            digits = 2 if abs(value) < 10 else (1 if abs(value) < 100 else 0)
+        return f"{value:,.{digits}f}"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return str(value)
+
+
+def _ratio(service: float | None, baseline: float | None) -> float | None:
+    if service is None or baseline is None:
+        return None
+    if baseline == 0:
+        return math.inf if service > 0 else None
+    return service / baseline
+
+
+@dataclass(frozen=True)
+class Row:
+    scenario: str
+    metric: str
+    key: str
+    unit: str
+    higher_is_better: bool
+
+
+ROWS = (
+    Row("single", "p50", "p50_ms", "ms", False),
+    Row("single", "p99", "p99_ms", "ms", False),
+    Row("single", "throughput", "requests_per_s", "req/s", True),
+    Row("c32", "p50", "p50_ms", "ms", False),
+    Row("c32", "p99", "p99_ms", "ms", False),
+    Row("c32", "throughput", "requests_per_s", "req/s", True),
+    Row("batch64", "throughput", "tracks_per_s", "track predictions/s", True),
+    Row("batch64", "p50", "p50_ms", "ms", False),
+    Row("batch64", "p99", "p99_ms", "ms", False),
+    Row("ws200", "frame-to-answer p50", "p50_ms", "ms", False),
+    Row("ws200", "frame-to-answer p99", "p99_ms", "ms", False),
+    Row("ws200", "frames late", "late", "frames", False),
+    Row("ws200", "frames dropped", "dropped", "frames", False),
+    Row("ws200", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
+    Row("ws200plain", "frame-to-answer p50", "p50_ms", "ms", False),
+    Row("ws200plain", "frame-to-answer p99", "p99_ms", "ms", False),
+    Row("ws200plain", "frames late", "late", "frames", False),
+    Row("ws200plain", "frames dropped", "dropped", "frames", False),
+    Row("ws200plain", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
+    Row("ws10x20", "frame-to-answer p50", "p50_ms", "ms", False),
+    Row("ws10x20", "frame-to-answer p99", "p99_ms", "ms", False),
+    Row("ws10x20", "frames late", "late", "frames", False),
+    Row("ws10x20", "frames dropped", "dropped", "frames", False),
+    Row("ws10x20", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
+)
+THROUGHPUT_KEYS = {
+    "single": "requests_per_s",
+    "c32": "requests_per_s",
+    "batch64": "tracks_per_s",
+    "ws200": "on_time_tracks_per_s",
+    "ws200plain": "on_time_tracks_per_s",
+    "ws10x20": "on_time_tracks_per_s",
+}
+SCENARIO_TITLES = {s.key: s.title for s in SCENARIOS}
+
+
+def _value(run: ServerRun, scenario: str, key: str) -> Any:
+    if scenario in run.errors:
+        return "failed"
+    return run.results.get(scenario, {}).get(key)
+
+
+def _cell(run: ServerRun, row: Row) -> str:
+    value = _value(run, row.scenario, row.key)
+    if row.key in ("late", "dropped") and isinstance(value, int):
+        return f"{value:,} of {run.results[row.scenario]['frames']:,}"
+    return _fmt(value)
+
+
+def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | None, str]]:
+    """(goal, met (None: not measured), measured value) for every goal of issue 5."""
+
+    def v(scenario: str, key: str) -> Any:
+        value = _value(service, scenario, key)
+        return None if value == "failed" else value
+
+    def at_most(value: Any, limit: float) -> bool | None:
+        return None if value is None else value <= limit
+
+    def at_least(value: Any, limit: float) -> bool | None:
+        return None if value is None else value >= limit
+
+    out = [
+        ("single track: p50 ≤ 1.0 ms", at_most(v("single", "p50_ms"), 1.0), f"{_fmt(v('single', 'p50_ms'))} ms"),
+        ("single track: p99 ≤ 2.5 ms", at_most(v("single", "p99_ms"), 2.5), f"{_fmt(v('single', 'p99_ms'))} ms"),
+        (
+            "32 concurrent clients: ≥ 2,000 req/s",
+            at_least(v("c32", "requests_per_s"), 2000),
+            f"{_fmt(v('c32', 'requests_per_s'))} req/s",
+        ),
+        ("32 concurrent clients: p99 ≤ 20 ms", at_most(v("c32", "p99_ms"), 20.0), f"{_fmt(v('c32', 'p99_ms'))} ms"),
+        (
+            "batched: ≥ 5,000 track predictions/s",
+            at_least(v("batch64", "tracks_per_s"), 5000),
+            f"{_fmt(v('batch64', 'tracks_per_s'))} track predictions/s",
+        ),
+        (
+            "streaming 200 tracks at 10 Hz: frame-to-answer p99 ≤ 50 ms",
+            at_most(v("ws200", "p99_ms"), 50.0),
+            f"{_fmt(v('ws200', 'p99_ms'))} ms",
+        ),
+        (
+            "streaming 200 tracks at 10 Hz: no frame dropped",
+            None if v("ws200", "dropped") is None else v("ws200", "dropped") == 0,
+            f"{_fmt(v('ws200', 'dropped'))} dropped, {_fmt(v('ws200', 'late'))} late of {_fmt(v('ws200', 'frames'))}",
+        ),
+        (
+            "server memory ≤ 200 MB resident (peak)",
+            None if service.peak_rss_bytes is None else service.peak_rss_bytes <= 200e6,
+            "—" if service.peak_rss_bytes is None else f"{service.peak_rss_bytes / 1e6:,.0f} MB",
+        ),
+    ]
+    for scenario, key in THROUGHPUT_KEYS.items():
+        s, b = v(scenario, key), _value(baseline, scenario, key)
+        b = None if b == "failed" else b
+        s99, b99 = v(scenario, "p99_ms"), _value(baseline, scenario, "p99_ms")
+        ratio = _ratio(s, b)
+        if s == 0:
+            met, text = False, f"service answered nothing in time (baseline {_fmt(b)})"
+        elif ratio is None:
+            met, text = None, "not measured"
+        else:
+            # A baseline that answered nothing has no p99: any answered p99 is lower.
+            p99_ok = s99 is not None and (b99 in (None, "failed") or s99 <= b99)
+            met = ratio >= 3.0 and p99_ok
+            text = f"×{_fmt(ratio)} throughput, p99 {_fmt(s99)} vs {_fmt(b99 if b99 != 'failed' else None)} ms"
+        out.append((f"≥ 3× the baseline, equal or lower p99: {SCENARIO_TITLES[scenario]}", met, text))
+    return out
+
+
+def render_report(
+    command: str,
+    context: dict[str, Any],
+    manifest: dict,
+    model_dir: Path,
+    runs: list[ServerRun],
+    args: argparse.Namespace,
+    client: str,
+) -> str:
+    service, baseline = runs
+    versions = ", ".join(f"{k} {v}" for k, v in context["versions"].items() if v)
+    loop = f"uvloop {context['uvloop']}" if context["uvloop"] else "asyncio"
+    parser = f"httptools {context['httptools']}" if context["httptools"] else "h11"
+    trained = manifest.get("trained_on", {}).get("kind")
+    model_note = " — **untrained weights**: timings as the shipped architecture, answers meaningless" * (
+        trained == "none"
+    )
+    lines = [
+        "# Benchmark: the service against a naive baseline on 2 cores",
+        "",
+        f"Made by `{command}` on {context['date']} (revision {context['revision']}).",
+        "",
+        "## Machine",
+        "",
+        f"- CPU: {context['cpu_model']}, {context['cpu_count']} cores; memory {_fmt(context['mem_total_gib'])} GiB; "
+        f"Linux {context['kernel']}",
+        f"- Python {context['python']}; {versions}; uvicorn on {loop} and {parser}",
+        f"- Model: {manifest.get('name')}/{manifest.get('version')} from `{model_dir}`{model_note}",
+        f"- Servers pinned to cores {service.allowed_cpus} (service) and {baseline.allowed_cpus} (baseline) with "
+        "taskset; each ran alone, the service first.",
+        f"- Load generator: {context['client']} for REST, websockets {context['versions'].get('websockets')} for "
+        "streams (offering permessage-deflate unless said otherwise), in processes "
+        "of its own **on the same 2 cores as the server**: its CPU is taken from the server's (see the CPU table).",
+        f"- Load average (1, 5, 15 min) before: {context['load_before']}, after: {context['load_after']}. "
+        "Other processes on the machine take CPU from both servers alike; see `other` below.",
+        f"- {_fmt(args.duration_s)} s measured per scenario after {_fmt(args.warmup_s)} s of warm-up; closed-loop "
+        f"clients; tracks: constant-speed vehicles on the model's lanes with 5 cm position noise, answers with all "
+        f"three modes. A stream frame is late when its answer comes after the next frame is due, dropped when it "
+        f"has no answer {_fmt(STREAM_GRACE_S)} s after the last frame was due.",
+        "",
+        "## Results",
+        "",
+        "| scenario | metric | service | baseline | service ÷ baseline |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for row in ROWS:
+        s, b = _value(service, row.scenario, row.key), _value(baseline, row.scenario, row.key)
+        ratio = _ratio(s, b) if isinstance(s, int | float) and isinstance(b, int | float) else None
+        ratio_text = "" if row.key in ("late", "dropped") else _fmt(ratio)
+        lines.append(
+            f"| {SCENARIO_TITLES[row.scenario]} | {row.metric} ({row.unit}) | {_cell(service, row)} | "
+            f"{_cell(baseline, row)} | {ratio_text} |"
+        )
+    rss = [None if r.peak_rss_bytes is None else r.peak_rss_bytes / 1e6 for r in runs]
+    lines.append(f"| server process | peak RSS (MB) | {_fmt(rss[0])} | {_fmt(rss[1])} | {_fmt(_ratio(*rss))} |")
+    lines += [
+        "",
+        "Ratios above 1 are better for throughputs, below 1 for latencies. Latencies are the client's: from "
+        "sending the request (or frame) to having read its whole answer.",
+        "",
+        "## Goals (issue 5)",
+        "",
+        "| goal | | measured |",
+        "|---|---|---|",
+    ]
+    for goal, met, measured in goals(service, baseline):
+        verdict = "not measured" if met is None else ("met" if met else "**missed**")
+        lines.append(f"| {goal} | {verdict} | {measured} |")
+    lines += [
+        "",
+        "## CPU during each scenario (cores busy on average)",
+        "",
+        "| scenario | service: server | load generator | other | baseline: server | load generator | other |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for scenario in SCENARIOS:
+        cells = []
+        for r in runs:
+            c = r.cpu.get(scenario.key, {})
+            cells += [_fmt(c.get("server_cores")), _fmt(c.get("client_cores")), _fmt(c.get("other_cores"))]
+        lines.append(f"| {scenario.title} | " + " | ".join(cells) + " |")
+    ready = ", ".join(f"{r.name} {_fmt(r.ready_s)} s" for r in runs)
+    lines += ["", f"Start-up until /readyz answered 200: {ready}."]
+    failures = [(r.name, k, e) for r in runs for k, e in r.errors.items()]
+    if failures:
+        lines += ["", "## Failures", ""] + [f"- {name}, {key}: `{error}`" for name, key, error in failures]
+    return "\n".join(lines) + "\n"

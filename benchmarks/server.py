@@ -1,0 +1,172 @@
+"""A server under test as a child process: pinned to cores, ready-checked, measured, stopped.
+
+Linux only (taskset or sched_setaffinity, /proc). Everything it talks to is 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Sequence
+from pathlib import Path
+
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+DEFAULT_CORES = (0, 1)
+
+
+class ServerError(RuntimeError):
+    """The server process died, never became ready, or could not be measured."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def usable_cores(wanted: Sequence[int] = DEFAULT_CORES) -> tuple[int, ...]:
+    """The wanted cores this process may run on (all of them on a 2-core machine), else the first
+    len(wanted) cores it may use, so the bench still runs where cores 0 and 1 are not ours."""
+    allowed = sorted(os.sched_getaffinity(0))
+    chosen = [c for c in wanted if c in allowed]
+    if len(chosen) < len(wanted):
+        chosen = allowed[: len(wanted)]
+    return tuple(chosen)
+
+
+def service_command(model_dir: Path, port: int) -> list[str]:
+    """`trajpred serve` on model_dir with its default settings (the console script's entry point)."""
+    return [sys.executable, "-m", "app.cli", "serve", "--model-dir", str(model_dir), "--port", str(port)]
+
+
+def baseline_command(model_dir: Path, port: int) -> list[str]:
+    """The naive baseline (benchmarks/naive_app.py) on model_dir."""
+    return [sys.executable, "-m", "benchmarks.naive_app", "--model-dir", str(model_dir), "--port", str(port)]
+
+
+class ServerProcess:
+    """One server: `start()` pins it to `cores` from its first instruction, `wait_ready()` polls
+    /readyz, `peak_rss_bytes()` reads VmHWM, `stop()` sends SIGTERM (SIGKILL after a timeout)."""
+
+    def __init__(self, name: str, command: Sequence[str], port: int, log_path: Path, cores: Sequence[int]):
+        self.name = name
+        self.command = list(command)
+        self.port = port
+        self.url = f"http://127.0.0.1:{port}"
+        self.log_path = Path(log_path)
+        self.cores = tuple(cores)
+        self.process: subprocess.Popen | None = None
+        self._log = None
+
+    @property
+    def pid(self) -> int:
+        assert self.process is not None, "not started"
+        return self.process.pid
+
+    def start(self) -> None:
+        cpu_list = ",".join(str(c) for c in self.cores)
+        taskset = shutil.which("taskset")
+        # taskset sets the mask and then execs the server, so the pid is the server's and every
+        # thread it ever starts (uvicorn, inference workers, ORT) inherits the mask.
+        command = [taskset, "-c", cpu_list, *self.command] if taskset else self.command
+        preexec = None if taskset else (lambda: os.sched_setaffinity(0, self.cores))
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = self.log_path.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.process = subprocess.Popen(
+            command, stdout=self._log, stderr=subprocess.STDOUT, env=env, preexec_fn=preexec, cwd=Path.cwd()
+        )
+
+    def wait_ready(self, timeout_s: float = 120.0) -> None:
+        """Returns once GET /readyz answers 200; raises ServerError with the log otherwise."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process is None or self.process.poll() is not None:
+                raise ServerError(f"{self.name} exited before it was ready:\n{self.log_tail()}")
+            try:
+                with urllib.request.urlopen(self.url + "/readyz", timeout=1.0) as r:
+                    if r.status == 200:
+                        return
+            except (urllib.error.URLError, ConnectionError, TimeoutError, OSError):
+                pass  # not listening yet, or 503 while the model loads
+            time.sleep(0.1)
+        raise ServerError(f"{self.name} not ready within {timeout_s} s:\n{self.log_tail()}")
+
+    def _status_field(self, key: str) -> str:
+        for line in Path(f"/proc/{self.pid}/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return line.split(":", 1)[1].strip()
+        raise ServerError(f"/proc/{self.pid}/status has no {key}")
+
+    def peak_rss_bytes(self) -> int:
+        """Peak resident set size so far (VmHWM), bytes."""
+        value, unit = self._status_field("VmHWM").split()
+        assert unit == "kB", unit
+        return int(value) * 1024
+
+    def allowed_cpus(self) -> str:
+        """The cores the kernel lets the server run on, e.g. "0-1" (proof of the pinning)."""
+        return self._status_field("Cpus_allowed_list")
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU time of all the server's threads so far, s."""
+        stat = Path(f"/proc/{self.pid}/stat").read_text()
+        fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "; comm may hold spaces
+        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
+
+    def wait_idle(self, max_s: float = 15.0, window_s: float = 0.25, busy_fraction: float = 0.05) -> float:
+        """Waits until the server uses under busy_fraction of a core over window_s (a backlog from
+        the previous scenario is worked off), at most max_s; returns the time waited, s."""
+        started = time.monotonic()
+        while time.monotonic() - started < max_s:
+            before = self.cpu_seconds()
+            time.sleep(window_s)
+            if self.cpu_seconds() - before < busy_fraction * window_s:
+                break
+        return time.monotonic() - started
+
+    def stop(self, timeout_s: float = 20.0) -> int | None:
+        """SIGTERM (graceful), SIGKILL if it does not exit in timeout_s; returns the exit code."""
+        if self.process is None:
+            return None
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        if self._log is not None:
+            self._log.close()
+        return self.process.returncode
+
+    def log_tail(self, lines: int = 40) -> str:
+        if self._log is not None and not self._log.closed:
+            self._log.flush()
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return "(no log)"
+
+    def __enter__(self) -> ServerProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def machine_cpu_busy_seconds() -> float:
+    """CPU time spent not idle by all cores since boot, s (/proc/stat)."""
+    with open("/proc/stat") as f:
+        values = [int(v) for v in f.readline().split()[1:]]
+    user, nice, system, _idle, _iowait, irq, softirq, steal = values[:8]
+    return (user + nice + system + irq + softirq + steal) / CLOCK_TICKS_PER_S
