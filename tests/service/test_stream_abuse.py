@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -145,7 +146,9 @@ def test_a_client_that_never_reads_is_held_back_not_buffered(server):
         answered = _answered_frames(server) - answered_before
         stop.set()
         frames_sent = sent
-        ws.close_socket()
+        # Shut the raw socket down rather than close_socket(): the flooding thread may be blocked in
+        # send() holding the connection's lock (the server stopped reading), and shutdown() unblocks it.
+        ws.socket.shutdown(socket.SHUT_RDWR)
         sender.join(10)
     # The server stopped taking frames once its answers could not be sent: it answered a small
     # fraction of what was sent (the rest waits in the kernel's socket buffers; permessage-deflate
