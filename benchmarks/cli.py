@@ -291,6 +291,14 @@ def describe_machine(client: str) -> dict[str, Any]:
 # The report -----------------------------------------------------------------------------------------
 
 
+def _shown(path: Path) -> Path:
+    """path relative to the working directory when it is inside it (the repository's store)."""
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
+
+
 def _fmt(value: Any, digits: int | None = None) -> str:
     if value is None:
         return "—"
@@ -460,7 +468,7 @@ def render_report(
         f"- CPU: {context['cpu_model']}, {context['cpu_count']} cores; memory {_fmt(context['mem_total_gib'])} GiB; "
         f"Linux {context['kernel']}",
         f"- Python {context['python']}; {versions}; uvicorn on {loop} and {parser}",
-        f"- Model: {manifest.get('name')}/{manifest.get('version')} from `{model_dir}`{model_note}",
+        f"- Model: {manifest.get('name')}/{manifest.get('version')} from `{_shown(model_dir)}`{model_note}",
         f"- Servers pinned to cores {service.allowed_cpus} (service) and {baseline.allowed_cpus} (baseline) with "
         "taskset; each ran alone, the service first.",
         f"- Load generator: {context['client']} for REST, websockets {context['versions'].get('websockets')} for "
