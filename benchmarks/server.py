@@ -77,7 +77,13 @@ class ServerProcess:
         # taskset sets the mask and then execs the server, so the pid is the server's and every
         # thread it ever starts (uvicorn, inference workers, ORT) inherits the mask.
         command = [taskset, "-c", cpu_list, *self.command] if taskset else self.command
-        preexec = None if taskset else (lambda: os.sched_setaffinity(0, self.cores))
+        cores = self.cores
+
+        def preexec() -> None:
+            _die_with_parent()
+            if not taskset:
+                os.sched_setaffinity(0, cores)
+
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = self.log_path.open("w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -162,6 +168,17 @@ class ServerProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the bench dies, so no server outlives a killed run."""
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass  # not Linux: the context manager still stops the server on any exception
 
 
 def machine_cpu_busy_seconds() -> float:
