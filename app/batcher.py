@@ -7,8 +7,11 @@ lane markings) and runs the predictor. ONNX Runtime and numpy release the GIL wh
 so two workers use both cores while the event loop keeps serving.
 
 A large request is split across batches (and so across workers); a small one shares a batch with
-others. When the queue is full, `submit` raises Overloaded at once: a 503 now is more useful to a
-driving stack than an answer that comes too late (BentoML does the same).
+others. `submit` raises Overloaded at once when the queue is full, or when the work already queued
+would keep a new submission waiting longer than `max_queue_wait_s`: a 503 now is more useful to a
+driving stack than an answer that comes too late (BentoML does the same). The wait is estimated
+from the drain rate the workers measured on their recent batches, so the bound holds on any
+machine; the track limit stays as the hard bound on memory.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ from app.predictor import Predictions
 logger = logging.getLogger("trajpred.batcher")
 
 T = TypeVar("T")
+
+RATE_SMOOTHING = 0.2
+"""Weight of the newest batch in the moving average of a worker's tracks/s."""
 PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], Predictions]
 """Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None -> Predictions of B."""
 
@@ -81,6 +87,7 @@ class Batcher:
         max_batch_tracks: int = 64,
         max_wait_s: float = 0.0,
         queue_limit_tracks: int = 4096,
+        max_queue_wait_s: float | None = None,
         retry_after_s: int = 1,
         metrics: Metrics | None = None,
     ):
@@ -89,6 +96,7 @@ class Batcher:
         self.max_batch_tracks = max_batch_tracks
         self.max_wait_s = max_wait_s
         self.queue_limit_tracks = queue_limit_tracks
+        self.max_queue_wait_s = max_queue_wait_s  # None: bounded by queue_limit_tracks only
         self.retry_after_s = retry_after_s
         self.metrics = metrics if metrics is not None else Metrics()
         self._cond = threading.Condition()  # guards everything below and every job's counters
@@ -96,11 +104,35 @@ class Batcher:
         self._queued = 0  # tracks in the queue, not yet taken by a worker
         self._closed = False
         self._threads: list[threading.Thread] = []
+        # Tracks/s one worker gets through (inference and rendering), a moving average over its
+        # batches; None until the first batch is done, and until then no wait is estimated.
+        self._worker_rate: float | None = None
 
     @property
     def queued_tracks(self) -> int:
         """Tracks waiting for a worker."""
         return self._queued
+
+    def expected_wait_s(self) -> float:
+        """How long the tracks queued now would take the workers, s (0 before any batch is measured)."""
+        rate = self._worker_rate
+        return self._queued / (rate * self.workers) if rate else 0.0
+
+    def refusal(self, n: int = 1) -> str | None:
+        """Why a submission of n tracks would be refused now, or None if it would be queued.
+
+        Read without the lock from the event loop (app/admission.py), it is a hint; submit decides
+        under the lock."""
+        if self._queued + n > self.queue_limit_tracks:
+            return f"inference queue full ({self._queued} tracks waiting, limit {self.queue_limit_tracks})"
+        if self.max_queue_wait_s is not None and self._queued:
+            wait_s = self.expected_wait_s()
+            if wait_s > self.max_queue_wait_s:
+                return (
+                    f"inference queue holds {self._queued} tracks, about {1000 * wait_s:.0f} ms of work, "
+                    f"more than {1000 * self.max_queue_wait_s:.0f} ms (max_queue_wait_ms)"
+                )
+        return None
 
     def start(self) -> None:
         """Starts the worker threads."""
@@ -149,11 +181,9 @@ class Batcher:
         with self._cond:
             if self._closed:
                 raise ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s)
-            if self._queued + n > self.queue_limit_tracks:
-                raise Overloaded(
-                    f"inference queue full ({self._queued} tracks waiting, limit {self.queue_limit_tracks})",
-                    retry_after_s=self.retry_after_s,
-                )
+            reason = self.refusal(n)
+            if reason is not None:
+                raise Overloaded(reason, retry_after_s=self.retry_after_s)
             self._queue.extend(pieces)
             self._queued += n
             self.metrics.queue_tracks.set(self._queued)  # under the lock, or updates could cross
@@ -207,6 +237,14 @@ class Batcher:
 
     def _process(self, batch: list[_Piece]) -> None:
         started = time.monotonic()
+        self._process_groups(batch, started)
+        tracks = sum(len(piece.rows) for piece in batch)
+        rate = tracks / max(time.monotonic() - started, 1e-6)
+        with self._cond:
+            previous = self._worker_rate
+            self._worker_rate = rate if previous is None else previous + RATE_SMOOTHING * (rate - previous)
+
+    def _process_groups(self, batch: list[_Piece], started: float) -> None:
         groups: dict[bytes | None, list[_Piece]] = {}
         for piece in batch:
             self.metrics.stage_seconds.labels("queue_wait").observe(started - piece.enqueued)

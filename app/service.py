@@ -26,6 +26,7 @@ from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
 
 from app import render, security
+from app.admission import AdmissionMiddleware
 from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, contract_mismatches
 from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
@@ -144,6 +145,7 @@ class Runtime:
             max_batch_tracks=s.max_batch_tracks,
             max_wait_s=s.max_wait_ms / 1000.0,
             queue_limit_tracks=s.queue_limit_tracks,
+            max_queue_wait_s=s.max_queue_wait_ms / 1000.0 if s.max_queue_wait_ms > 0 else None,
             retry_after_s=s.retry_after_s,
             metrics=self.metrics,
         )
@@ -412,6 +414,12 @@ def create_app(settings: Settings | None = None, predictor: PredictorLike | None
     app.state.runtime = runtime
     for exc_type in (ServiceError, HTTPException, RequestValidationError, Exception):
         app.add_exception_handler(exc_type, handle_service_error)
+    app.add_middleware(
+        AdmissionMiddleware,
+        max_in_flight=settings.max_in_flight_requests,
+        refusal=lambda: runtime.batcher.refusal() if runtime.batcher is not None else None,
+        retry_after_s=settings.retry_after_s,
+    )  # innermost: a request without a valid key never takes a place in flight
     api_key = settings.api_key.get_secret_value() if settings.api_key is not None else None
     security.install(app, api_key, settings.cors_origins)  # before metrics, so metrics count refusals
     app.add_middleware(MetricsMiddleware, metrics=runtime.metrics)

@@ -72,7 +72,19 @@ class Settings(BaseSettings):
     queue_limit_tracks: int = Field(
         default=4096, ge=1, description="Tracks waiting for inference beyond which requests get 503."
     )
+    # A bound on waiting rather than only on tracks: 4,096 queued tracks are 1-2 s of work on two
+    # cores, an answer too late for a 10 Hz driving stack; 250 ms is two and a half of its frames.
+    max_queue_wait_ms: float = Field(
+        default=250.0,
+        ge=0.0,
+        description="Refuse (503) new work while what is queued would take longer than this, ms; 0: no bound.",
+    )
     retry_after_s: int = Field(default=1, ge=0, description="Retry-After sent with 503 answers, s.")
+    # Admission before the body is read (app/admission.py). 128 is four times the 32 concurrent
+    # clients the benchmark drives, and bounds what waits to 128 bodies of at most max_body_bytes.
+    max_in_flight_requests: int = Field(
+        default=128, ge=1, description="POST /v1/predict requests in flight beyond which new ones get 503 unread."
+    )
 
     # Request limits
     max_tracks_per_request: int = Field(default=1024, ge=1, description="Tracks in one POST /v1/predict.")

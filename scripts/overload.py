@@ -99,8 +99,9 @@ async def overload(url: str, pid: int, markings: list[float], rate: float, secon
                 in_flight.release()
             entry = {"id": request_id, "status": r.status_code, "latency_s": time.monotonic() - started}
             if r.status_code == 200:
-                got = [p["track_id"] for p in r.json()["predictions"]]
-                entry["matches"] = got == ids
+                # Checked after the run: parsing 200 kB answers here would slow this client, which
+                # shares the server's cores, and its delays would count as the server's latency.
+                entry["body"], entry["ids"] = r.content, ids
             elif r.status_code == 503:
                 entry["retry_after"] = r.headers.get("retry-after")
             results.append(entry)
@@ -123,6 +124,10 @@ async def overload(url: str, pid: int, markings: list[float], rate: float, secon
             tasks.append(asyncio.create_task(one(i)))
         await asyncio.wait_for(asyncio.gather(*tasks), timeout=60.0)
         sampler.cancel()
+    for entry in results:
+        if "body" in entry:
+            got = [p["track_id"] for p in json.loads(entry.pop("body"))["predictions"]]
+            entry["matches"] = got == entry.pop("ids")
     return {"results": results, "sent": n, "rss_mb": rss, "wall_s": time.monotonic() - start}
 
 
@@ -201,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"503: p50 {pct(refused_ms, 0.5):.1f} ms, p99 {pct(refused_ms, 0.99):.1f} ms")
     print(f"server RSS during overload: max {max(run['rss_mb']):.0f} MB (start {run['rss_mb'][0]:.0f} MB)")
     print(f"single-request latency: normal {normal_ms:.1f} ms; after the load, first back under 2x at {recovered_at} s")
+    for r in [r for r in results if r["status"] == "transport"][:3]:
+        print(f"transport error on request {r['id']}: {r['error']}")
     for text, held in checks:
         print(f"  {'held  ' if held else 'BROKEN'} {text}")
     return 0 if all(held for _, held in checks) else 1

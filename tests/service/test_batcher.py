@@ -145,3 +145,61 @@ def test_closing_refuses_what_is_still_queued(make_batcher):
     assert isinstance(queued, ShuttingDown)
     with pytest.raises(ShuttingDown):
         asyncio.run(batcher.submit(*rows([2]), None, last_y))
+
+
+class SlowPredict(RecordingPredict):
+    """RecordingPredict that takes `seconds` per call, so the batcher measures a known drain rate."""
+
+    def __init__(self, seconds: float, gate: threading.Event | None = None):
+        super().__init__(gate)
+        self.seconds = seconds
+
+    def __call__(self, x, y, markings=None) -> Predictions:
+        result = super().__call__(x, y, markings)
+        threading.Event().wait(self.seconds)
+        return result
+
+
+def test_work_that_would_wait_longer_than_the_bound_is_refused(make_batcher):
+    # One worker, one track per batch, 50 ms a batch: about 20 tracks/s once measured.
+    gate = threading.Event()
+    predict = SlowPredict(0.05, gate)
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=1, max_queue_wait_s=0.12)
+
+    async def main():
+        gate.set()
+        await batcher.submit(*rows([0]), None, last_y)  # measures the rate
+        assert batcher.refusal() is None  # nothing queued: never refused, whatever its size
+        gate.clear()
+        held = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
+        await asyncio.to_thread(predict.entered.wait, 5.0)
+        queued = asyncio.ensure_future(batcher.submit(*rows([2, 3]), None, last_y))  # ~100 ms of work
+        await asyncio.sleep(0.01)
+        admitted = asyncio.ensure_future(batcher.submit(*rows([4]), None, last_y))  # ahead: 2 tracks, 0.1 s
+        await asyncio.sleep(0.01)
+        assert 0.1 < batcher.expected_wait_s() < 0.2  # 3 tracks at ~20/s
+        with pytest.raises(Overloaded) as refused:
+            await batcher.submit(*rows([5]), None, last_y)
+        gate.set()
+        return refused.value, await held, await queued, await admitted
+
+    refused, *answers = asyncio.run(main())
+    assert "max_queue_wait_ms" in refused.message and "3 tracks" in refused.message
+    assert answers == [[1.0], [2.0, 3.0], [4.0]]
+
+
+def test_without_a_measured_rate_only_the_track_limit_refuses(make_batcher):
+    gate = threading.Event()
+    predict = RecordingPredict(gate)
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=1, max_queue_wait_s=1e-9)
+
+    async def main():
+        first = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
+        await asyncio.to_thread(predict.entered.wait, 5.0)
+        second = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
+        await asyncio.sleep(0.01)
+        reason = batcher.refusal()
+        gate.set()
+        return reason, await first, await second
+
+    assert asyncio.run(main()) == (None, [0.0], [1.0])

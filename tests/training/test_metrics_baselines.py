@@ -60,9 +60,7 @@ def test_rmse_averages_squares_over_windows():
 )
 def test_rmse_rejects_bad_shapes(shape_pred, shape_true):
     with pytest.raises(ValueError):
-        metrics.rmse_per_horizon(
-            np.zeros(shape_pred), np.zeros(shape_pred), np.zeros(shape_true), np.zeros(shape_true)
-        )
+        metrics.rmse_per_horizon(np.zeros(shape_pred), np.zeros(shape_pred), np.zeros(shape_true), np.zeros(shape_true))
 
 
 # ---------------------------------------------------------------- classification
@@ -167,9 +165,7 @@ def test_anticipation_time_rejects_bad_series(times, probability):
 
 def test_anticipation_statistics_over_events():
     rises = [2.3, 2.9, -1.0, 5.0, 1.0]  # the third never rises above 0.5 before the crossing
-    events = [
-        (TIMES, series(lambda t, r=r: t <= r + 1e-9) if r < 10 else series(lambda t: t < 0)) for r in rises
-    ]
+    events = [(TIMES, series(lambda t, r=r: t <= r + 1e-9) if r < 10 else series(lambda t: t < 0)) for r in rises]
     result = metrics.anticipation(events)
     # Anticipation times 2.3, 2.9, 0.0, 5.0, 1.0 -> sorted 0, 1, 2.3, 2.9, 5.
     assert result["median_s"] == pytest.approx(2.3)
@@ -317,9 +313,7 @@ def test_tune_kalman_picks_acceleration_for_accelerating_tracks():
     assert config.q_lon in baselines.Q_GRID and config.q_lat in baselines.Q_GRID
 
 
-@pytest.mark.parametrize(
-    "field, value", [("model_lon", "jerk"), ("q_lat", 0.0), ("measurement_noise_m", -1.0)]
-)
+@pytest.mark.parametrize("field, value", [("model_lon", "jerk"), ("q_lat", 0.0), ("measurement_noise_m", -1.0)])
 def test_kalman_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError):
         baselines.KalmanConfig(**{field: value})

@@ -1,0 +1,61 @@
+"""Admission control in front of the prediction route: refuse early, before the body is read.
+
+The batcher's queue refuses work it cannot take (app/batcher.py), but only after the event loop
+has read and parsed the request, which for a 64-track body costs more than the refusal saves.
+Past capacity those parses pile up on the event loop, and then even the refusals wait behind
+them: measured before this middleware, 2.5 x overload gave 503s with a p99 of 20-33 s.
+
+So POST /v1/predict is admitted here first, from its headers alone:
+
+- at most `max_in_flight` such requests are between admission and their answer; one more is
+  refused at once. This bounds the bodies held in memory and the parsing queued on the loop;
+- while the batcher would refuse even one track (`refusal()`: its queue full, or holding more
+  than max_queue_wait_ms of work), a new request is refused without being read, since the
+  batcher would refuse it anyway once parsed.
+
+A refusal is the service's usual 503 `overloaded` error with Retry-After. Other routes (health,
+metrics, model, the stream handshake) are never refused here: a probe must see an overloaded
+service as alive.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from app.errors import Overloaded, error_response
+
+ADMITTED_PATH = "/v1/predict"
+
+
+class AdmissionMiddleware:
+    """Counts POST /v1/predict requests in flight and refuses the ones over the limit (503)."""
+
+    def __init__(
+        self, app: ASGIApp, *, max_in_flight: int, refusal: Callable[[], str | None], retry_after_s: int = 1
+    ) -> None:
+        self.app = app
+        self.max_in_flight = max_in_flight
+        self.refusal = refusal  # why the inference queue would refuse one more track now, or None
+        self.retry_after_s = retry_after_s
+        self.in_flight = 0  # requests admitted and not yet answered; the event loop is one thread
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != ADMITTED_PATH or scope["method"] != "POST":
+            await self.app(scope, receive, send)
+            return
+        if self.in_flight >= self.max_in_flight:
+            reason = f"{self.in_flight} requests in flight, limit {self.max_in_flight} (max_in_flight_requests)"
+        else:
+            reason = self.refusal()
+        if reason is not None:
+            # The body is left unread: uvicorn discards it, and the connection stays usable.
+            refusal = Overloaded(f"service overloaded: {reason}", retry_after_s=self.retry_after_s)
+            await error_response(refusal)(scope, receive, send)
+            return
+        self.in_flight += 1
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.in_flight -= 1
