@@ -21,7 +21,7 @@ OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("intra_op_threads", int, "ONNX Runtime intra-op threads per call (default 1)"),
     ("inter_op_threads", int, "ONNX Runtime inter-op threads (default 1)"),
     ("workers", int, "inference worker threads (default 2: one per core)"),
-    ("max_batch_tracks", int, "most tracks per inference call (default 64)"),
+    ("max_batch_tracks", int, "most tracks per inference call (default 32)"),
     ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
     ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
     ("max_queue_wait_ms", float, "refuse new work while the queue holds over this much work, ms (default 250; 0: off)"),
@@ -93,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         # it for debugging. Requests are counted on /metrics either way.
         access_log=settings.log_level == "debug",
         ws_max_size=WS_HARD_LIMIT_FACTOR * settings.max_ws_message_bytes,
+        # permessage-deflate off: compressing one 200-track answer (zlib level 6) took 83 ms of the
+        # event loop, nearly a whole 10 Hz frame; the answers are meant for a nearby host.
+        ws_per_message_deflate=False,
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
     )

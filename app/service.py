@@ -410,6 +410,10 @@ def create_app(settings: Settings | None = None, predictor: PredictorLike | None
         version=_package_version(),
         description=DESCRIPTION,
         lifespan=lifespan,
+        # FastAPI's OpenTelemetry hooks checked the (unconfigured) providers and the environment
+        # on every request: about a tenth of the event loop's time per one-track request. The
+        # service has its own Prometheus metrics (/metrics).
+        telemetry={"tracing": False, "metrics": False, "logs": False, "operation_spans": False},
     )
     app.state.runtime = runtime
     for exc_type in (ServiceError, HTTPException, RequestValidationError, Exception):

@@ -60,9 +60,9 @@ class Settings(BaseSettings):
     workers: int = Field(default=2, ge=1, description="Inference worker threads.")
 
     # Micro-batching
-    max_batch_tracks: int = Field(
-        default=64, ge=1, description="Most tracks in one inference call (64 was fastest per track)."
-    )
+    # 32: as fast per track as 64 in ONNX Runtime here, and a 64-track request then runs on both
+    # workers at once; measured 4,420 against 4,130 tracks/s, and 30 MB less resident memory.
+    max_batch_tracks: int = Field(default=32, ge=1, description="Most tracks in one inference call.")
     # 0 by default, as Triton's max queue delay: a lone request is not held back, and batches still
     # form under load from what queues up while the workers are busy. Measured here: a 1 ms wait
     # added 1 ms to the 4 ms median of one-track requests from a sequential client.

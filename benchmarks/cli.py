@@ -40,10 +40,10 @@ SCENARIOS = (
     Scenario("single", "single-track POST /v1/predict, 1 client", "http", 1, 1),
     Scenario("c32", "single-track POST /v1/predict, 32 concurrent clients", "http", 32, 1),
     Scenario("batch64", "64-track POST /v1/predict, 4 concurrent clients", "http", 4, 64),
-    # Clients offer permessage-deflate as websockets and browsers do by default, and uvicorn
-    # accepts it; the same stream without compression shows what deflating the answers costs.
+    # Clients offer permessage-deflate as websockets and browsers do by default. The service
+    # declines it (app/cli_serve.py: 83 ms a 200-track answer); the naive baseline, on uvicorn's
+    # defaults as a first version would be, accepts it.
     Scenario("ws200", "WS /v1/stream, 1 connection x 200 tracks at 10 Hz", "stream", 1, 200),
-    Scenario("ws200plain", "WS /v1/stream, 1 x 200 tracks at 10 Hz, no compression", "stream", 1, 200, "none"),
     Scenario("ws10x20", "WS /v1/stream, 10 connections x 20 tracks at 10 Hz", "stream", 10, 20),
 )
 SERVERS = ("service", "baseline")
@@ -345,11 +345,6 @@ ROWS = (
     Row("ws200", "frames late", "late", "frames", False),
     Row("ws200", "frames dropped", "dropped", "frames", False),
     Row("ws200", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
-    Row("ws200plain", "frame-to-answer p50", "p50_ms", "ms", False),
-    Row("ws200plain", "frame-to-answer p99", "p99_ms", "ms", False),
-    Row("ws200plain", "frames late", "late", "frames", False),
-    Row("ws200plain", "frames dropped", "dropped", "frames", False),
-    Row("ws200plain", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
     Row("ws10x20", "frame-to-answer p50", "p50_ms", "ms", False),
     Row("ws10x20", "frame-to-answer p99", "p99_ms", "ms", False),
     Row("ws10x20", "frames late", "late", "frames", False),
@@ -361,7 +356,6 @@ THROUGHPUT_KEYS = {
     "c32": "requests_per_s",
     "batch64": "tracks_per_s",
     "ws200": "on_time_tracks_per_s",
-    "ws200plain": "on_time_tracks_per_s",
     "ws10x20": "on_time_tracks_per_s",
 }
 SCENARIO_TITLES = {s.key: s.title for s in SCENARIOS}

@@ -8,7 +8,9 @@ The steps around the networks are app.predictor.PredictionPipeline's, and the st
 app.stream.StreamState's, so its answers are the service's (up to PyTorch vs ONNX Runtime, 1e-4).
 
 Not a straw man: access logging is off (as in `trajpred serve`), inference runs under
-torch.inference_mode, uvicorn picks the same event loop and HTTP parser as for the service.
+torch.inference_mode on one intra-op thread (as the service's ONNX Runtime sessions: on 2 shared
+cores PyTorch's default of two spinning OpenMP threads made one-track requests 2-3x slower),
+uvicorn picks the same event loop and HTTP parser as for the service.
 
     python -m benchmarks.naive_app --model-dir model_store/dual_lstm/1 --port 8001
 """
@@ -41,6 +43,8 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, dict[str, Any]]
     import torch
 
     from training.export import load_pytorch_networks
+
+    torch.set_num_threads(1)
 
     manifest = load_manifest(model_dir)
     networks = load_pytorch_networks(model_dir)

@@ -106,7 +106,9 @@ def _fit(
         model.train()
         total, seen = 0.0, 0
         bar = tqdm(
-            list(_batches(n_train, config.batch_size, rng, config.max_windows_per_epoch)), desc=f"{label} epoch {epoch + 1}", leave=False
+            list(_batches(n_train, config.batch_size, rng, config.max_windows_per_epoch)),
+            desc=f"{label} epoch {epoch + 1}",
+            leave=False,
         )
         for idx in bar:
             optimiser.zero_grad()
@@ -130,9 +132,7 @@ def _fit(
             "elapsed_s": round(time.monotonic() - started, 1),
         }
         log.write(row)
-        tqdm.write(
-            f"{label} epoch {epoch + 1}: train {row['train_loss']:.4f} val {val:.4f} lr {row['lr']:.3g}"
-        )
+        tqdm.write(f"{label} epoch {epoch + 1}: train {row['train_loss']:.4f} val {val:.4f} lr {row['lr']:.3g}")
         if val < best["val_loss"]:
             best = {
                 "val_loss": val,

@@ -100,8 +100,13 @@ EXIT_WITHIN_S = 20.0  # cli_serve.GRACEFUL_SHUTDOWN_S (10) plus start-up slack o
 @pytest.mark.slow
 def test_sigterm_lets_requests_in_flight_finish_and_refuses_new_ones(untrained_model_dir, tmp_path):
     # One worker taking 8 tracks a batch makes 3 x 1,024 tracks last seconds, so the requests are
-    # surely still in flight when the signal comes.
-    s = Server(untrained_model_dir, tmp_path / "serve.log", "--workers", "1", "--max-batch-tracks", "8")
+    # surely still in flight when the signal comes. The queue-wait bound is off, or seconds of
+    # queued work would (rightly) be refused.
+    s = Server(
+        untrained_model_dir,
+        tmp_path / "serve.log",
+        *("--workers", "1", "--max-batch-tracks", "8", "--max-queue-wait-ms", "0"),
+    )
     body = {"tracks": [track(str(i), 1 + i % 5, 10.0 + i % 20, 0.0) for i in range(TRACKS)]}
     results: list[httpx.Response | Exception] = []
 
