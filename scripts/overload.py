@@ -122,13 +122,17 @@ async def overload(url: str, pid: int, markings: list[float], rate: float, secon
                 await asyncio.sleep(delay)
             await in_flight.acquire()
             tasks.append(asyncio.create_task(one(i)))
+        # The client shares the server's cores and can fall behind its schedule: this, not `rate`,
+        # is the load it really offered.
+        sending_s = time.monotonic() - start
         await asyncio.wait_for(asyncio.gather(*tasks), timeout=60.0)
+        wall_s = time.monotonic() - start
         sampler.cancel()
     for entry in results:
         if "body" in entry:
             got = [p["track_id"] for p in json.loads(entry.pop("body"))["predictions"]]
             entry["matches"] = got == entry.pop("ids")
-    return {"results": results, "sent": n, "rss_mb": rss, "wall_s": time.monotonic() - start}
+    return {"results": results, "sent": n, "sending_s": sending_s, "rss_mb": rss, "wall_s": wall_s}
 
 
 async def recovery(url: str, markings: list[float], seconds: float) -> list[tuple[float, float]]:
@@ -201,7 +205,11 @@ def main(argv: list[str] | None = None) -> int:
         ("latency back within 2x normal within 5 s", recovered_at is not None),
         ("server exited cleanly on SIGTERM", exit_code == 0),
     ]  # fmt: skip
-    print(f"sent {run['sent']} requests in {run['wall_s']:.1f} s; answers by status: {by_status}")
+    offered = run["sent"] / run["sending_s"]
+    print(
+        f"sent {run['sent']} requests in {run['sending_s']:.1f} s ({offered:.0f} req/s offered, "
+        f"{offered / capacity:.1f} x capacity), all answered after {run['wall_s']:.1f} s; by status: {by_status}"
+    )
     print(f"200: p50 {pct(ok_ms, 0.5):.1f} ms, p99 {pct(ok_ms, 0.99):.1f} ms ({len(ok) * TRACKS_PER_REQUEST} tracks)")
     print(f"503: p50 {pct(refused_ms, 0.5):.1f} ms, p99 {pct(refused_ms, 0.99):.1f} ms")
     print(f"server RSS during overload: max {max(run['rss_mb']):.0f} MB (start {run['rss_mb'][0]:.0f} MB)")
