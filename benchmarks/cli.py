@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-SHIPPED_MODEL = Path("dual_lstm") / "1"
+SHIPPED_MODEL = Path("dual_lstm") / "3"
 """The shipped model, inside the model store: the default when it is there."""
 
 DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"

@@ -12,7 +12,7 @@ torch.inference_mode on one intra-op thread (as the service's ONNX Runtime sessi
 cores PyTorch's default of two spinning OpenMP threads made one-track requests 2-3x slower),
 uvicorn picks the same event loop and HTTP parser as for the service.
 
-    python -m benchmarks.naive_app --model-dir model_store/dual_lstm/1 --port 8001
+    python -m benchmarks.naive_app --model-dir model_store/dual_lstm/3 --port 8001
 """
 
 from __future__ import annotations

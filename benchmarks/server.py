@@ -53,16 +53,19 @@ def baseline_command(model_dir: Path, port: int) -> list[str]:
 
 
 class ServerProcess:
-    """One server: `start()` pins it to `cores` from its first instruction, `wait_ready()` polls
-    /readyz, `peak_rss_bytes()` reads VmHWM, `stop()` sends SIGTERM (SIGKILL after a timeout)."""
+    """One server: `start()` pins it to `cores` from its first instruction (None: not pinned, as
+    in the tests), `wait_ready()` polls /readyz, `peak_rss_bytes()` reads VmHWM, `stop()` sends
+    SIGTERM (SIGKILL after a timeout). The tests' real-server fixtures use it too."""
 
-    def __init__(self, name: str, command: Sequence[str], port: int, log_path: Path, cores: Sequence[int]):
+    def __init__(
+        self, name: str, command: Sequence[str], port: int, log_path: Path, cores: Sequence[int] | None = None
+    ):
         self.name = name
         self.command = list(command)
         self.port = port
         self.url = f"http://127.0.0.1:{port}"
         self.log_path = Path(log_path)
-        self.cores = tuple(cores)
+        self.cores = tuple(cores) if cores is not None else None
         self.process: subprocess.Popen | None = None
         self._log = None
 
@@ -72,16 +75,17 @@ class ServerProcess:
         return self.process.pid
 
     def start(self) -> None:
-        cpu_list = ",".join(str(c) for c in self.cores)
-        taskset = shutil.which("taskset")
-        # taskset sets the mask and then execs the server, so the pid is the server's and every
-        # thread it ever starts (uvicorn, inference workers, ORT) inherits the mask.
-        command = [taskset, "-c", cpu_list, *self.command] if taskset else self.command
         cores = self.cores
+        taskset = shutil.which("taskset") if cores is not None else None
+        command = self.command
+        if taskset and cores is not None:
+            # taskset sets the mask and then execs the server, so the pid is the server's and every
+            # thread it ever starts (uvicorn, inference workers, ORT) inherits the mask.
+            command = [taskset, "-c", ",".join(str(c) for c in cores), *self.command]
 
         def preexec() -> None:
             _die_with_parent()
-            if not taskset:
+            if cores is not None and not taskset:
                 os.sched_setaffinity(0, cores)
 
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -154,13 +158,15 @@ class ServerProcess:
             self._log.close()
         return self.process.returncode
 
-    def log_tail(self, lines: int = 40) -> str:
+    def log_tail(self, lines: int | None = 40) -> str:
+        """The last `lines` lines of the server's output (None: all of it)."""
         if self._log is not None and not self._log.closed:
             self._log.flush()
         try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+            text = self.log_path.read_text(errors="replace")
         except OSError:
             return "(no log)"
+        return text if lines is None else "\n".join(text.splitlines()[-lines:])
 
     def __enter__(self) -> ServerProcess:
         self.start()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-DEFAULT_OUT = "model_store/dual_lstm/1"
+DEFAULT_OUT = "model_store/dual_lstm/3"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +26,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--anticipation-s",
         type=float,
         default=None,
-        help="label a window this long before a crossing as that change",
+        help="label windows at most this long before a crossing as that change (default 3.0)",
+    )
+    parser.add_argument(
+        "--fixed-label-lead",
+        action="store_true",
+        help="label every change from --anticipation-s before its crossing, not from its manoeuvre's start",
     )
     parser.add_argument("--minutes-per-network", type=float, default=None, help="wall-clock cap per network")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
@@ -51,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         anticipation_s=args.anticipation_s,
         train_overrides=overrides,
         evaluate=not args.no_evaluate,
+        fixed_label_lead=args.fixed_label_lead,
         command="trajpred train " + " ".join(sys.argv[2:]),
     )
     return 0

@@ -44,6 +44,8 @@ def code_revision() -> str:
 def window_config_from(d: dict) -> WindowConfig:
     d = dict(d)
     d["labels"] = LabelConfig(**d.get("labels", {}))
+    # Manifests written before the manoeuvre-start rule labelled with the fixed lead only.
+    d.setdefault("label_from_manoeuvre_start", False)
     return WindowConfig(**d)
 
 
@@ -66,12 +68,19 @@ def train_and_export(
     train_overrides: dict | None = None,
     evaluate: bool = True,
     command: str = "",
+    fixed_label_lead: bool = False,
 ) -> Path:
     """Trains the intention and trajectory networks and the no-intention ablation on the
-    training vehicles of `data`, exports them into out_dir, and evaluates on the test vehicles."""
+    training vehicles of `data`, exports them into out_dir, and evaluates on the test vehicles.
+
+    anticipation_s: the longest label lead (default WindowConfig's); fixed_label_lead: label every
+    change from anticipation_s before its crossing, not from its manoeuvre's start."""
     started = time.monotonic()
     out_dir = Path(out_dir)
-    window_config = WindowConfig() if anticipation_s is None else WindowConfig(anticipation_s=anticipation_s)
+    window_options: dict = {"label_from_manoeuvre_start": not fixed_label_lead}
+    if anticipation_s is not None:
+        window_options["anticipation_s"] = anticipation_s
+    window_config = WindowConfig(**window_options)
     config = dataclasses.replace(TrainConfig(seed=seed), **(train_overrides or {}))
     torch.set_num_threads(config.threads)
 

@@ -46,9 +46,10 @@ def network_inputs(windows) -> NetworkInputs:
             continue
         markings = road.validate_markings(markings)
         tracks = features.smooth_tracks(windows.x_hist[rows], windows.y_hist[rows])
-        lane = features.current_lane_of(tracks, markings)
+        # The window set already holds both lanes, computed by the same core functions.
+        lane = windows.current_lane[rows]
         centres = road.lane_centres(markings)
-        target = centres[road.target_lane(lane, windows.intention[rows], markings)]
+        target = centres[windows.target_lane[rows]]
         out["intention_features"][rows] = features.intention_features(tracks, markings)
         out["trajectory_features"][rows] = features.assemble_features(tracks, markings, target)
         out["y0"][rows] = tracks.y[:, -1]

@@ -31,7 +31,7 @@ class TrainConfig:
 
     seed: int = 0
     batch_size: int = 128
-    max_epochs: int = 25
+    max_epochs: int = 60  # rarely reached: early stopping or max_minutes_per_network ends a run first
     patience: int = 4  # epochs without validation improvement before stopping
     lr: float = 1.0
     lr_factor: float = 0.5

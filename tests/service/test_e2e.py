@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,56 +14,25 @@ import pytest
 from websockets.sync.client import connect
 
 from app.core.contract import INTENTIONS
+from benchmarks.server import ServerProcess, free_port, service_command
 
 pytestmark = pytest.mark.slow
 
 PARITY_M = 1e-4  # REST answer vs the offline PyTorch model, metres
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """`trajpred serve` as a child process (the console script's own entry point, app.cli:main)."""
+class Server(ServerProcess):
+    """`trajpred serve` on model_dir as a child process, started at once; benchmarks.server does
+    the work (start, readiness, stop, a child that dies with the test run)."""
 
     def __init__(self, model_dir: Path, log_path: Path, *options: str):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log_path = log_path
-        command = [sys.executable, "-m", "app.cli", "serve", "--model-dir", str(model_dir), "--port", str(self.port)]
-        self.log = log_path.open("w")
-        self.process = subprocess.Popen([*command, *options], stdout=self.log, stderr=subprocess.STDOUT)
-
-    def wait_ready(self, timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            assert self.process.poll() is None, self.output()
-            try:
-                if httpx.get(self.url + "/readyz", timeout=1.0).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass  # not listening yet
-            time.sleep(0.1)
-        pytest.fail(f"server not ready within {timeout_s} s:\n{self.output()}")
-
-    def stop(self, timeout_s: float = 20.0) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        self.log.close()
-        return self.process.returncode
+        port = free_port()
+        super().__init__("trajpred serve", [*service_command(model_dir, port), *options], port, log_path)
+        self.start()
 
     def output(self) -> str:
-        if not self.log.closed:
-            self.log.flush()
-        return self.log_path.read_text()
+        """Everything the server printed so far."""
+        return self.log_tail(lines=None)
 
 
 @pytest.fixture(scope="module")

@@ -216,7 +216,8 @@ def test_current_lane_is_what_the_service_computes():
     ],
 )
 def test_windows_are_labelled_by_the_anticipation_rule(direction, to_lane, t_last, expected):
-    windows = build_windows([recording([make_track(lane_change_x(direction))])], WindowConfig(stride_steps=1))
+    config = WindowConfig(stride_steps=1, label_from_manoeuvre_start=False)  # the fixed lead alone
+    windows = build_windows([recording([make_track(lane_change_x(direction))])], config)
     w = int(np.flatnonzero(windows.end_frame == 1000 + round(t_last / DT_S))[0])
     if expected == "change":
         assert windows.intention[w] == direction
@@ -231,12 +232,13 @@ def test_windows_are_labelled_by_the_anticipation_rule(direction, to_lane, t_las
 def test_default_stride_windows_follow_the_rule():
     track = make_track(lane_change_x(LEFT))
     windows = build_windows([recording([track])])
-    crossing_s = find_lane_changes(track, MARKINGS)[0].crossing_time_s
+    event = find_lane_changes(track, MARKINGS)[0]
+    crossing_s = event.crossing_time_s
     t_last = (windows.end_frame - track.first_frame) * DT_S
     dt = crossing_s - t_last
-    expected = np.where((dt > 0) & (dt <= 3.0), LEFT, KEEP)
+    expected = np.where((dt > 0) & (dt <= min(3.0, event.lead_s)), LEFT, KEEP)
     np.testing.assert_array_equal(windows.intention, expected)
-    assert windows.class_counts() == {"keep": len(windows) - 3, "left": 3, "right": 0}
+    assert windows.class_counts() == {"keep": len(windows) - 2, "left": 2, "right": 0}
     # the next crossing within the 5 s horizon, NaN otherwise
     within = (dt > 0) & (dt <= 5.0)
     np.testing.assert_allclose(windows.time_to_crossing_s[within], dt[within])
@@ -257,8 +259,10 @@ def test_noisy_lane_change_windows_carry_the_change():
     track = make_track(lane_change_x(RIGHT, noise_m=0.2, seed=4))
     windows = build_windows([recording([track])], WindowConfig(stride_steps=1))
     labelled = windows.intention == RIGHT
-    # about 3 s of 0.1 s windows; a step or two can move at the crossing (the lane gate)
-    assert 27 <= labelled.sum() <= 32
+    (event,) = find_lane_changes(track, MARKINGS)
+    # 0.1 s windows over the manoeuvre's lead (about 2 s); a step or two can move at the crossing
+    expected = round(event.lead_s / DT_S)
+    assert 17 <= expected <= 24 and expected - 2 <= labelled.sum() <= expected + 2
     assert np.all(windows.target_lane[labelled] == 3)
 
 
@@ -274,8 +278,9 @@ def test_event_windows_cover_the_five_seconds_before_each_crossing():
         np.testing.assert_allclose(ttc, 0.05 + 0.1 * np.arange(50), atol=1e-6)
         assert np.all(windows.event_direction[rows] == event.direction)
         labels = windows.intention[rows]
-        assert np.all(labels[windows.time_to_crossing_s[rows] <= 3.0] == event.direction)
-        assert np.all(labels[windows.time_to_crossing_s[rows] > 3.0] == KEEP)
+        lead_s = min(3.0, event.lead_s)
+        assert np.all(labels[windows.time_to_crossing_s[rows] <= lead_s] == event.direction)
+        assert np.all(labels[windows.time_to_crossing_s[rows] > lead_s] == KEEP)
     assert windows.meta["kind"] == "event"
 
 
@@ -412,9 +417,10 @@ def test_statistics_counts():
     stats = dataset_statistics(recs, windows, events)
     assert stats["vehicles"] == 4 and stats["tracks"] == 5
     assert stats["lane_changes"] == {"total": 3, "left": 1, "right": 2, "vehicles": 3}
-    # 21 windows for each 301-step track, 1 for the 101-step piece; 3 per change are labelled
+    # 21 windows for each 301-step track, 1 for the 101-step piece; 2 per change are labelled
+    # (1 s stride over the manoeuvre's 1.95 s lead)
     assert stats["windows"] == 85
-    assert stats["per_class"] == {"keep": 76, "left": 3, "right": 6}
+    assert stats["per_class"] == {"keep": 79, "left": 2, "right": 4}
     assert stats["mean_speed_mps"] == pytest.approx(SPEED)
     assert stats["duration_s"] == pytest.approx(80.1)  # frames 0 .. 800
     splits = split_by_vehicle(windows)
@@ -474,3 +480,49 @@ def test_dataset_command_reports_bad_input(tmp_path, monkeypatch, capsys):
     assert cli.run(parser.parse_args(["--data", "bad.txt", "--out", str(tmp_path / "o")])) == 2
     assert "bad.txt:3" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+# The manoeuvre's start (labels rule 5) and the labels it cuts -----------------------------------
+
+HALF_RAMP_S = RAMP_S / 2  # the cosine ramp starts moving this long before it crosses the line
+
+
+@pytest.mark.parametrize("direction", [LEFT, RIGHT])
+@pytest.mark.parametrize("noise_m, seed", [(0.0, 0), (0.1, 3), (0.2, 3), (0.2, 7)])
+def test_the_manoeuvre_starts_where_the_ramp_does(direction, noise_m, seed):
+    # Analytically the ramp's speed reaches 0.2 m/s 0.18 s after it starts, 1.82 s before the
+    # crossing; the smoothing spreads the onset by a few tenths either way.
+    track = make_track(lane_change_x(direction, noise_m=noise_m, seed=seed))
+    (event,) = find_lane_changes(track, MARKINGS)
+    assert HALF_RAMP_S - 0.45 <= event.lead_s <= HALF_RAMP_S + 0.3
+
+
+def test_a_slow_manoeuvre_has_a_long_lead_and_a_lane_keeper_none():
+    t = np.arange(400) * DT_S
+    s = np.clip((t - 10.05) / 12.0, 0.0, 1.0)  # 12 s to move one lane: about 0.3-0.5 m/s for most of it
+    (event,) = find_lane_changes(make_track(centre(2) + LANE_W * 0.5 * (1.0 - np.cos(np.pi * s))), MARKINGS)
+    assert event.lead_s > 3.0
+    assert find_lane_changes(make_track(straight_x()), MARKINGS) == []
+
+
+@pytest.mark.parametrize("direction", [LEFT, RIGHT])
+def test_windows_before_the_manoeuvre_starts_are_keep(direction):
+    track = make_track(lane_change_x(direction))
+    (event,) = find_lane_changes(track, MARKINGS)
+    windows = build_windows([recording([track])], WindowConfig(stride_steps=1))
+    dt = event.crossing_time_s - (windows.end_frame - track.first_frame) * DT_S
+    changed = windows.intention == direction
+    # Exactly the windows from the manoeuvre's start to the crossing carry the change ...
+    np.testing.assert_array_equal(changed, (dt > 0) & (dt <= event.lead_s + 1e-9))
+    # ... so one ending 2.5 s before the crossing, within the fixed 3 s but before the ramp, is keep.
+    assert windows.intention[np.argmin(np.abs(dt - 2.5))] == KEEP
+
+
+def test_the_fixed_lead_still_caps_a_slow_manoeuvre():
+    t = np.arange(400) * DT_S
+    s = np.clip((t - 10.05) / 12.0, 0.0, 1.0)
+    track = make_track(centre(2) + LANE_W * 0.5 * (1.0 - np.cos(np.pi * s)))
+    (event,) = find_lane_changes(track, MARKINGS)
+    windows = build_windows([recording([track])], WindowConfig(stride_steps=1))
+    dt = event.crossing_time_s - (windows.end_frame - track.first_frame) * DT_S
+    np.testing.assert_array_equal(windows.intention == RIGHT, (dt > 0) & (dt <= 3.0 + 1e-9))

@@ -22,6 +22,12 @@ The rule (offline, so it may look ahead):
    one: the moment after which it stays on the new side. Its time is interpolated linearly between
    the two steps around it.
 
+5. The manoeuvre starts where the smoothed lateral speed towards the new lane last rose to
+   LabelConfig.start_speed_mps (0.2 m/s) before the crossing: the speed is the centred difference
+   of the smoothed x over speed_span_steps (1 s), and the event's lead_s is the time from that
+   step to the crossing. Before it the vehicle drives as in its lane, and nothing in its own
+   motion announces the change (training/data/windows.py uses it to cut the change labels).
+
 Why this hysteresis: noise of 0.1-0.3 m around a line crosses it many times; it can neither reach
 0.5 m into the other lane (after smoothing, several standard deviations away) nor stay there for a
 second. A vehicle that touches the other lane and comes back is an aborted change, not an event
@@ -48,6 +54,8 @@ class LabelConfig:
     smooth_steps: int = 11  # samples of the centred moving average (odd; 1.1 s at 10 Hz)
     margin_m: float = 0.5  # how far inside a lane the smoothed x must be to count as settled
     min_dwell_s: float = 1.0  # how long it must stay settled to confirm the lane
+    start_speed_mps: float = 0.2  # lateral speed towards the new lane at which the manoeuvre starts
+    speed_span_steps: int = 10  # the speed is the smoothed x's change over this many steps (1 s)
 
     def __post_init__(self) -> None:
         if self.smooth_steps < 1 or self.smooth_steps % 2 == 0:
@@ -56,6 +64,10 @@ class LabelConfig:
             raise ValueError(f"margin_m must be >= 0, got {self.margin_m}")
         if self.min_dwell_s < 0:
             raise ValueError(f"min_dwell_s must be >= 0, got {self.min_dwell_s}")
+        if self.start_speed_mps <= 0:
+            raise ValueError(f"start_speed_mps must be > 0, got {self.start_speed_mps}")
+        if self.speed_span_steps < 2 or self.speed_span_steps % 2:
+            raise ValueError(f"speed_span_steps must be an even number >= 2, got {self.speed_span_steps}")
 
     @property
     def min_dwell_steps(self) -> int:
@@ -76,6 +88,7 @@ class LaneChangeEvent:
     direction: int  # LEFT (towards smaller x) or RIGHT, from app.core.contract
     from_lane: int  # lane index (0 leftmost) before the crossing
     to_lane: int  # lane index after it, from_lane -+ 1
+    lead_s: float = float("inf")  # s from the manoeuvre's start to the crossing (rule 5); inf: unknown
 
     @property
     def marking_index(self) -> int:
@@ -97,6 +110,27 @@ def centred_moving_average(x: np.ndarray, steps: int) -> np.ndarray:
     half = np.minimum(np.minimum(i, n - 1 - i), steps // 2)
     csum = np.concatenate(([0.0], np.cumsum(x)))
     return (csum[i + half + 1] - csum[i - half]) / (2 * half + 1)
+
+
+def manoeuvre_lead_s(xs: np.ndarray, crossing_index: int, crossing_time_s: float, direction: int, config) -> float:
+    """Rule 5: s from the manoeuvre's start to the crossing, for smoothed lateral positions xs (T,) m.
+
+    The start is the first step of the run of steps, ending at the crossing, whose lateral speed
+    towards the new lane is at least config.start_speed_mps; inf if that run reaches back beyond
+    what the track can tell (its first half speed span).
+    """
+    half = config.speed_span_steps // 2
+    n = xs.shape[0]
+    towards = 1.0 if direction == RIGHT else -1.0
+    i = np.arange(max(half, 0), min(crossing_index, n - half))  # steps with a centred speed
+    if i.size == 0:
+        return float("inf")
+    speed = towards * (xs[i + half] - xs[i - half]) / (2 * half * DT_S)  # m/s towards the new lane
+    slow = np.flatnonzero(speed < config.start_speed_mps)
+    if slow.size == 0:
+        return float("inf")
+    start = int(i[slow[-1]]) + 1  # first step of the final fast run
+    return max(crossing_time_s - start * DT_S, 0.0)
 
 
 def _settled_lane(xs: np.ndarray, markings: np.ndarray, margin_m: float) -> np.ndarray:
@@ -161,6 +195,7 @@ def find_lane_changes(
             # so at least one entry exists; the last one is the crossing that stuck.
             i = search_from + int(entered[-1]) + 1
             frac = (line - xs[i - 1]) / (xs[i] - xs[i - 1])
+            crossing_time_s = float((i - 1 + frac) * DT_S)
             events.append(
                 LaneChangeEvent(
                     recording_index=recording_index,
@@ -168,10 +203,11 @@ def find_lane_changes(
                     track_key=track.key,
                     vehicle_id=int(track.vehicle_id),
                     crossing_index=i,
-                    crossing_time_s=float((i - 1 + frac) * DT_S),
+                    crossing_time_s=crossing_time_s,
                     direction=direction,
                     from_lane=from_lane,
                     to_lane=to_lane,
+                    lead_s=manoeuvre_lead_s(xs, i, crossing_time_s, direction, config),
                 )
             )
             # The next line of a double change is crossed at or after this step; xs[i - 1] is on

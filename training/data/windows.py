@@ -9,13 +9,20 @@ The intention label (keep / left / right) of a window ending at t_last (its last
 s since the track's start):
 
     A window carries a lane change's direction when the change's marking crossing lies within
-    anticipation_s after t_last, crossing time in (t_last, t_last + anticipation_s], and the lane
-    the observer computes at t_last is still the change's from_lane. Every other window is keep.
+    the label lead after t_last, crossing time in (t_last, t_last + lead], and the lane the
+    observer computes at t_last is still the change's from_lane. Every other window is keep.
+    The lead is the event's own manoeuvre lead (training/data/labels.py, rule 5: from where its
+    lateral speed towards the new lane reached 0.2 m/s), at most anticipation_s; with
+    label_from_manoeuvre_start off it is anticipation_s for every event.
 
 Why anticipation_s = 3.0 s by default: the lateral move of a lane change lasts about 4-5 s on
 average in NGSIM studies (SL2015 changes in the SUMO twin last about 4 s) and crosses the line
 near its middle, so the drift that announces a change starts some 2-2.5 s before the crossing;
-3 s leaves room for slower changes. A window that ends earlier holds no lateral cue yet:
+3 s leaves room for slower changes. Why the manoeuvre's own lead as well: with a fixed 3 s, the
+windows of the last second before a change starts were labelled as changes although they hold no
+cue (in the SUMO twin the lateral motion starts about 2.2 s before the crossing); the first model
+trained so learnt to raise false alarms on keep windows that look like them (macro-F1 0.56). A
+window that ends earlier holds no lateral cue yet:
 labelling it a change would teach the network to guess from noise and fill the change classes
 with keep-like inputs. The paper recognises changes "seconds before" the crossing (its Fig. 6),
 and the widely copied conv-social-pooling labels use a similar +-4 s. After the crossing the
@@ -69,6 +76,7 @@ class WindowConfig:
 
     stride_steps: int = 10  # steps between consecutive window ends (1 s, as in the paper)
     anticipation_s: float = 3.0  # a window ending this long before a crossing carries it (see above)
+    label_from_manoeuvre_start: bool = True  # and only once the manoeuvre has started (see above)
     crossing_grace_s: float = 0.5  # after the crossing, while the observed lane is still the old one
     event_lead_s: float = 5.0  # event windows start this long before each crossing
     history_steps: int = HISTORY_STEPS
@@ -362,9 +370,12 @@ def _label(
             event = events[e]
             dt = event.crossing_time_s - t_last[a:b]  # s from each window's last step to the crossing
             if pass_labels:
+                lead_s = config.anticipation_s
+                if config.label_from_manoeuvre_start:
+                    lead_s = min(lead_s, event.lead_s)
                 hit = (
                     (dt > -config.crossing_grace_s)
-                    & (dt <= config.anticipation_s + _EPS_S)
+                    & (dt <= lead_s + _EPS_S)
                     & (observed_lane[a:b] == event.from_lane)
                 )
                 intention[a:b][hit] = event.direction
