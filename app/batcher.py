@@ -35,11 +35,11 @@ from app.predictor import Predictions
 logger = logging.getLogger("trajpred.batcher")
 
 T = TypeVar("T")
+PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], Predictions]
+"""Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None -> Predictions of B."""
 
 RATE_SMOOTHING = 0.2
 """Weight of the newest batch in the moving average of a worker's tracks/s."""
-PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], Predictions]
-"""Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None -> Predictions of B."""
 
 
 @dataclass(eq=False)
