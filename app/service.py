@@ -24,6 +24,8 @@ from pydantic.json_schema import models_json_schema
 from pydantic_core import to_json
 from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
+from starlette.routing import Match, Route
+from starlette.types import Scope
 
 from app import render, security
 from app.admission import AdmissionMiddleware
@@ -346,6 +348,16 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         metrics.stream_tracks.dec(counted_tracks)
 
 
+class PlainRoute(Route):
+    """A Starlette route that, like FastAPI's, names itself in the scope (metrics label by it)."""
+
+    def matches(self, scope: Scope) -> tuple[Match, Scope]:
+        match, child_scope = super().matches(scope)
+        if match != Match.NONE:
+            child_scope["route"] = self
+        return match, child_scope
+
+
 # The app -------------------------------------------------------------------------------------
 
 DESCRIPTION = f"""
@@ -428,5 +440,10 @@ def create_app(settings: Settings | None = None, predictor: PredictorLike | None
     security.install(app, api_key, settings.cors_origins)  # before metrics, so metrics count refusals
     app.add_middleware(MetricsMiddleware, metrics=runtime.metrics)
     app.include_router(router)
+    # The hot route also as a plain Starlette route, matched first: the same endpoint without
+    # FastAPI's per-request handling (dependency solving, its context managers), which took about
+    # a tenth of the event loop's time per one-track request. The APIRoute above stays for the
+    # OpenAPI document and is never reached for POST.
+    app.router.routes.insert(0, PlainRoute("/v1/predict", predict, methods=["POST"]))
     _add_component_schemas(app)
     return app
