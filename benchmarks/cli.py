@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-SHIPPED_MODEL = Path("dual_lstm") / "3"
 """The shipped model, inside the model store: the default when it is there."""
 
 DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"
@@ -58,7 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--model-dir",
         type=Path,
         default=None,
-        help=f"model directory (default: <model store>/{SHIPPED_MODEL}, the shipped model)",
+        help="model directory (default: the one `trajpred serve` would serve, the shipped model)",
     )
     parser.add_argument("--duration-s", type=float, default=10.0, help="measured seconds per scenario (default 10)")
     parser.add_argument("--warmup-s", type=float, default=1.0, help="unmeasured seconds before each (default 1)")
@@ -91,15 +90,15 @@ def run(args: argparse.Namespace) -> int:
     import tempfile
 
     from app.core.manifest import ManifestError, load_manifest
-    from app.settings import default_model_store
+    from app.settings import ModelStoreError, Settings
     from benchmarks import load
 
     if args.quick:
         args.duration_s, args.warmup_s = 1.0, 0.3
-    model_dir = args.model_dir if args.model_dir is not None else default_model_store() / SHIPPED_MODEL
     try:
+        model_dir = args.model_dir if args.model_dir is not None else Settings().resolve_model_dir()
         manifest = load_manifest(model_dir)
-    except ManifestError as exc:
+    except (ManifestError, ModelStoreError) as exc:
         hint = "" if args.model_dir is not None else " (the shipped model is not there yet: pass --model-dir)"
         print(f"trajpred bench: {exc}{hint}", file=sys.stderr)
         return 2

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -50,6 +51,14 @@ def service_command(model_dir: Path, port: int) -> list[str]:
 def baseline_command(model_dir: Path, port: int) -> list[str]:
     """The naive baseline (benchmarks/naive_app.py) on model_dir."""
     return [sys.executable, "-m", "benchmarks.naive_app", "--model-dir", str(model_dir), "--port", str(port)]
+
+
+def service_process(model_dir: Path, log_prefix: str) -> ServerProcess:
+    """`trajpred serve` on model_dir with its defaults, on a free port, pinned to the usable cores,
+    logging into a fresh temporary directory; not started yet."""
+    port = free_port()
+    log = Path(tempfile.mkdtemp(prefix=log_prefix)) / "server.log"
+    return ServerProcess("service", service_command(model_dir, port), port, log, usable_cores())
 
 
 class ServerProcess:
@@ -121,6 +130,16 @@ class ServerProcess:
         value, unit = self._status_field("VmHWM").split()
         assert unit == "kB", unit
         return int(value) * 1024
+
+    def rss_bytes(self) -> int:
+        """Resident set size now (VmRSS), bytes."""
+        value, unit = self._status_field("VmRSS").split()
+        assert unit == "kB", unit
+        return int(value) * 1024
+
+    def open_fds(self) -> int:
+        """File descriptors the server holds open now."""
+        return len(os.listdir(f"/proc/{self.pid}/fd"))
 
     def allowed_cpus(self) -> str:
         """The cores the kernel lets the server run on, e.g. "0-1" (proof of the pinning)."""

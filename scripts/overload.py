@@ -21,7 +21,6 @@ import asyncio
 import json
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,8 +28,10 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.core.manifest import load_manifest  # noqa: E402
+from app.settings import Settings  # noqa: E402
 from benchmarks.load import history_tracks  # noqa: E402
-from benchmarks.server import ServerProcess, free_port, service_command, usable_cores  # noqa: E402
+from benchmarks.server import ServerProcess, service_process  # noqa: E402
 
 TRACKS_PER_REQUEST = 64
 MAX_IN_FLIGHT = 512  # client-side cap on open requests, far above what the server admits
@@ -45,13 +46,6 @@ def body_for(request_id: int, markings: list[float]) -> tuple[bytes, list[str]]:
     for track, track_id in zip(tracks, ids, strict=True):
         track["track_id"] = track_id
     return json.dumps({"tracks": tracks}).encode(), ids
-
-
-def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 async def measure_capacity(url: str, markings: list[float], seconds: float, clients: int = 8) -> float:
@@ -73,7 +67,7 @@ async def measure_capacity(url: str, markings: list[float], seconds: float, clie
     return done / seconds
 
 
-async def overload(url: str, pid: int, markings: list[float], rate: float, seconds: float) -> dict:
+async def overload(server: ServerProcess, markings: list[float], rate: float, seconds: float) -> dict:
     """Open-loop requests at `rate`/s for `seconds`; every answer checked against its request."""
     results: list[dict] = []
     rss: list[float] = []
@@ -81,7 +75,7 @@ async def overload(url: str, pid: int, markings: list[float], rate: float, secon
     bodies = [body_for(i, markings) for i in range(50)]  # pre-serialised; ids rewritten below
     limits = httpx.Limits(max_connections=MAX_IN_FLIGHT, max_keepalive_connections=MAX_IN_FLIGHT)
 
-    async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as client:
+    async with httpx.AsyncClient(base_url=server.url, timeout=30.0, limits=limits) as client:
 
         async def one(request_id: int) -> None:
             template, template_ids = bodies[request_id % len(bodies)]
@@ -108,7 +102,7 @@ async def overload(url: str, pid: int, markings: list[float], rate: float, secon
 
         async def sample_rss() -> None:
             while True:
-                rss.append(rss_mb(pid))
+                rss.append(server.rss_bytes() / 2**20)
                 await asyncio.sleep(0.25)
 
         sampler = asyncio.create_task(sample_rss())
@@ -154,17 +148,15 @@ async def recovery(url: str, markings: list[float], seconds: float) -> list[tupl
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model-dir", type=Path, default=None, help="default: the newest model in model_store/")
+    parser.add_argument("--model-dir", type=Path, default=None, help="default: the model `trajpred serve` would serve")
     parser.add_argument("--seconds", type=float, default=20.0, help="duration of the overload (at most 120)")
     parser.add_argument("--factor", type=float, default=2.5, help="offered load / measured capacity")
     args = parser.parse_args(argv)
     seconds = min(args.seconds, 120.0)
-    model_dir = args.model_dir or max(p.parent for p in Path("model_store").glob("*/*/manifest.json"))
-    markings = json.loads((model_dir / "manifest.json").read_text())["road"]["markings"]
+    model_dir = args.model_dir or Settings().resolve_model_dir()  # what `trajpred serve` would serve
+    markings = load_manifest(model_dir)["road"]["markings"]
 
-    port = free_port()
-    log = Path(tempfile.mkdtemp(prefix="trajpred-overload-")) / "server.log"
-    server = ServerProcess("service", service_command(model_dir, port), port, log, usable_cores())
+    server = service_process(model_dir, "trajpred-overload-")
     with server:
         server.wait_ready()
         url = server.url
@@ -175,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"capacity {capacity:.0f} req/s of {TRACKS_PER_REQUEST} tracks; offering {rate:.0f} req/s for {seconds} s"
         )
-        run = asyncio.run(overload(url, server.pid, markings, rate, seconds))
+        run = asyncio.run(overload(server, markings, rate, seconds))
         after = asyncio.run(recovery(url, markings, 5.0))
         exit_code = server.stop()
 

@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,9 +27,11 @@ import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.load import history_tracks  # noqa: E402
-from benchmarks.server import ServerProcess, free_port, service_command, usable_cores  # noqa: E402
-from scripts.overload import rss_mb  # noqa: E402
+from app.core.manifest import load_manifest  # noqa: E402
+from app.core.road import lane_centres, validate_markings  # noqa: E402
+from app.settings import Settings  # noqa: E402
+from benchmarks.load import history_tracks, percentile_ms  # noqa: E402
+from benchmarks.server import ServerProcess, service_process  # noqa: E402
 
 REST_CLIENTS = 8
 REST_PAUSE_S = 0.02  # between one client's requests: well below capacity
@@ -40,16 +40,13 @@ STREAM_TRACKS = 20
 RSS_GROWTH_MB = 10.0
 
 
-def open_fds(pid: int) -> int:
-    return len(os.listdir(f"/proc/{pid}/fd"))
+def p99(latencies_ms: list[float]) -> float:
+    value = percentile_ms([ms / 1000 for ms in latencies_ms], 99)
+    return float("nan") if value is None else value
 
 
-def p99(values: list[float]) -> float:
-    values = sorted(values)
-    return values[min(len(values) - 1, int(0.99 * len(values)))] if values else float("nan")
-
-
-async def soak(url: str, pid: int, markings: list[float], seconds: float) -> dict:
+async def soak(server: ServerProcess, markings: list[float], seconds: float) -> dict:
+    url = server.url
     start = time.monotonic()
     deadline = start + seconds
     samples: list[tuple[float, float, int]] = []  # (s since start, RSS MB, open fds)
@@ -76,7 +73,7 @@ async def soak(url: str, pid: int, markings: list[float], seconds: float) -> dic
                 await asyncio.sleep(REST_PAUSE_S)
 
     async def stream_client(k: int) -> None:
-        centres = [(a + b) / 2 for a, b in zip(markings[:-1], markings[1:], strict=False)]
+        centres = lane_centres(validate_markings(markings)).tolist()
         ws_url = url.replace("http://", "ws://") + "/v1/stream"
         async with websockets.connect(ws_url, max_size=None, proxy=None, ping_interval=None) as ws:
             step = 0
@@ -102,7 +99,7 @@ async def soak(url: str, pid: int, markings: list[float], seconds: float) -> dic
 
     async def sampler() -> None:
         while time.monotonic() < deadline:
-            samples.append((time.monotonic() - start, rss_mb(pid), open_fds(pid)))
+            samples.append((time.monotonic() - start, server.rss_bytes() / 2**20, server.open_fds()))
             await asyncio.sleep(1.0)
 
     await asyncio.gather(
@@ -113,19 +110,17 @@ async def soak(url: str, pid: int, markings: list[float], seconds: float) -> dic
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model-dir", type=Path, default=None, help="default: the newest model in model_store/")
+    parser.add_argument("--model-dir", type=Path, default=None, help="default: the model `trajpred serve` would serve")
     parser.add_argument("--seconds", type=float, default=120.0, help="duration (at least 20, at most 3600)")
     args = parser.parse_args(argv)
     seconds = min(max(args.seconds, 20.0), 3600.0)
-    model_dir = args.model_dir or max(p.parent for p in Path("model_store").glob("*/*/manifest.json"))
-    markings = json.loads((model_dir / "manifest.json").read_text())["road"]["markings"]
+    model_dir = args.model_dir or Settings().resolve_model_dir()  # what `trajpred serve` would serve
+    markings = load_manifest(model_dir)["road"]["markings"]
 
-    port = free_port()
-    log = Path(tempfile.mkdtemp(prefix="trajpred-soak-")) / "server.log"
-    server = ServerProcess("service", service_command(model_dir, port), port, log, usable_cores())
+    server = service_process(model_dir, "trajpred-soak-")
     with server:
         server.wait_ready()
-        run = asyncio.run(soak(server.url, server.pid, markings, seconds))
+        run = asyncio.run(soak(server, markings, seconds))
         exit_code = server.stop()
 
     samples, latencies = run["samples"], run["latencies"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -156,7 +157,7 @@ class SlowPredict(RecordingPredict):
 
     def __call__(self, x, y, markings=None) -> Predictions:
         result = super().__call__(x, y, markings)
-        threading.Event().wait(self.seconds)
+        time.sleep(self.seconds)
         return result
 
 

@@ -112,7 +112,9 @@ def centred_moving_average(x: np.ndarray, steps: int) -> np.ndarray:
     return (csum[i + half + 1] - csum[i - half]) / (2 * half + 1)
 
 
-def manoeuvre_lead_s(xs: np.ndarray, crossing_index: int, crossing_time_s: float, direction: int, config) -> float:
+def manoeuvre_lead_s(
+    xs: np.ndarray, crossing_index: int, crossing_time_s: float, direction: int, config: LabelConfig
+) -> float:
     """Rule 5: s from the manoeuvre's start to the crossing, for smoothed lateral positions xs (T,) m.
 
     The start is the first step of the run of steps, ending at the crossing, whose lateral speed
@@ -122,7 +124,7 @@ def manoeuvre_lead_s(xs: np.ndarray, crossing_index: int, crossing_time_s: float
     half = config.speed_span_steps // 2
     n = xs.shape[0]
     towards = 1.0 if direction == RIGHT else -1.0
-    i = np.arange(max(half, 0), min(crossing_index, n - half))  # steps with a centred speed
+    i = np.arange(half, min(crossing_index, n - half))  # steps with a centred speed
     if i.size == 0:
         return float("inf")
     speed = towards * (xs[i + half] - xs[i - half]) / (2 * half * DT_S)  # m/s towards the new lane
