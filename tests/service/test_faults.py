@@ -138,9 +138,10 @@ def test_sigterm_lets_requests_in_flight_finish_and_refuses_new_ones(untrained_m
         while time.monotonic() - signalled < 5.0:
             try:
                 httpx.get(s.url + "/healthz", timeout=1.0)
-            except (httpx.ConnectError, httpx.RemoteProtocolError) as exc:
-                # Refused, or (a connection the kernel had queued as the listener closed) closed
-                # unanswered: either way the new request was not taken.
+            except (httpx.ConnectError, httpx.RemoteProtocolError, httpx.ReadError) as exc:
+                # Refused, or a connection the kernel had queued as the listener closed: that one
+                # is closed unanswered or reset (ECONNRESET, depending on when the close meets it).
+                # Either way the new request was not taken.
                 refused = exc
                 break
             time.sleep(0.05)
