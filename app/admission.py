@@ -13,6 +13,10 @@ So POST /v1/predict is admitted here first, from its headers alone:
   than max_queue_wait_ms of work), a new request is refused without being read, since the
   batcher would refuse it anyway once parsed.
 
+The count is also what tells the route whether its request is alone (app/batcher.py runs a
+lone small request on the event loop rather than handing it to a worker): `RequestsInFlight` is
+shared by this middleware, which counts, and the route, which reads.
+
 A refusal is the service's usual 503 `overloaded` error with Retry-After. Other routes (health,
 metrics, model, the stream handshake) are never refused here: a probe must see an overloaded
 service as alive.
@@ -20,6 +24,9 @@ service as alive.
 
 from __future__ import annotations
 
+import asyncio
+import math
+import time
 from collections.abc import Callable
 
 from starlette.types import ASGIApp, Receive, Scope, Send
@@ -29,17 +36,66 @@ from app.errors import Overloaded, error_response
 ADMITTED_PATH = "/v1/predict"
 
 
+CROWD_MEMORY_S = 0.5
+"""After two requests were last in flight together, how long no request counts as alone, s."""
+
+
+class RequestsInFlight:
+    """POST /v1/predict requests admitted and not yet answered (touched on the event loop only),
+    and whether the one asking is alone: the sign that batching has nothing to gain for it."""
+
+    def __init__(self) -> None:
+        self._count = 0
+        self._crowded_at = -math.inf  # time.monotonic() s when two or more were last in flight
+
+    @property
+    def count(self) -> int:
+        return self._count
+
+    def enter(self) -> None:
+        self._count += 1
+        if self._count > 1:
+            self._crowded_at = time.monotonic()
+
+    def leave(self) -> None:
+        self._count -= 1
+
+    async def alone(self) -> bool:
+        """True if the caller's request is the only one in flight and has been for a while.
+
+        Run from a request's task. Work run on the event loop because its request is alone holds
+        back the requests whose bytes are waiting to be read, which are not counted yet; if each
+        of those were then alone in turn, a burst would be served one at a time on one core. So
+        the answer is no for CROWD_MEMORY_S after any moment of two in flight, and yes only after
+        one turn of the loop, in which the requests already received get to count themselves.
+        """
+        if self._count > 1 or time.monotonic() - self._crowded_at < CROWD_MEMORY_S:
+            return False
+        await asyncio.sleep(0)
+        return self._count <= 1 and time.monotonic() - self._crowded_at >= CROWD_MEMORY_S
+
+
 class AdmissionMiddleware:
     """Counts POST /v1/predict requests in flight and refuses the ones over the limit (503)."""
 
     def __init__(
-        self, app: ASGIApp, *, max_in_flight: int, refusal: Callable[[], str | None], retry_after_s: int = 1
+        self,
+        app: ASGIApp,
+        *,
+        max_in_flight: int,
+        refusal: Callable[[], str | None],
+        retry_after_s: int = 1,
+        in_flight: RequestsInFlight | None = None,
     ) -> None:
         self.app = app
         self.max_in_flight = max_in_flight
         self.refusal = refusal  # why the inference queue would refuse one more track now, or None
         self.retry_after_s = retry_after_s
-        self.in_flight = 0  # requests admitted and not yet answered; the event loop is one thread
+        self.requests = in_flight if in_flight is not None else RequestsInFlight()
+
+    @property
+    def in_flight(self) -> int:
+        return self.requests.count
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["path"] != ADMITTED_PATH or scope["method"] != "POST":
@@ -54,8 +110,8 @@ class AdmissionMiddleware:
             refusal = Overloaded(f"service overloaded: {reason}", retry_after_s=self.retry_after_s)
             await error_response(refusal)(scope, receive, send)
             return
-        self.in_flight += 1
+        self.requests.enter()
         try:
             await self.app(scope, receive, send)
         finally:
-            self.in_flight -= 1
+            self.requests.leave()

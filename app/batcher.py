@@ -7,7 +7,10 @@ lane markings) and runs the predictor. ONNX Runtime and numpy release the GIL wh
 so two workers use both cores while the event loop keeps serving.
 
 A large request is split across batches (and so across workers); a small one shares a batch with
-others. `submit` raises Overloaded at once when the queue is full, or when the work already queued
+others. A small submission that is alone (its caller says so) while the batcher is idle runs on
+the caller's thread instead, if `inline_max_tracks` allows: with nobody to batch with, the two
+thread hand-offs (wake a worker, wake the event loop) are pure cost, about 0.3 ms of a 1.4 ms
+one-track request measured here. `submit` raises Overloaded at once when the queue is full, or when the work already queued
 would keep a new submission waiting longer than `max_queue_wait_s`: a 503 now is more useful to a
 driving stack than an answer that comes too late (BentoML does the same). The wait is estimated
 from the drain rate the workers measured on their recent batches, so the bound holds on any
@@ -88,6 +91,7 @@ class Batcher:
         max_wait_s: float = 0.0,
         queue_limit_tracks: int = 4096,
         max_queue_wait_s: float | None = None,
+        inline_max_tracks: int = 0,
         retry_after_s: int = 1,
         metrics: Metrics | None = None,
     ):
@@ -97,6 +101,7 @@ class Batcher:
         self.max_wait_s = max_wait_s
         self.queue_limit_tracks = queue_limit_tracks
         self.max_queue_wait_s = max_queue_wait_s  # None: bounded by queue_limit_tracks only
+        self.inline_max_tracks = inline_max_tracks  # 0: never on the caller's thread
         self.retry_after_s = retry_after_s
         self.metrics = metrics if metrics is not None else Metrics()
         self._cond = threading.Condition()  # guards everything below and every job's counters
@@ -107,6 +112,7 @@ class Batcher:
         # Tracks/s one worker gets through (inference and rendering), a moving average over its
         # batches; None until the first batch is done, and until then no wait is estimated.
         self._worker_rate: float | None = None
+        self._busy_workers = 0  # workers between taking a batch and finishing it
 
     @property
     def queued_tracks(self) -> int:
@@ -161,22 +167,30 @@ class Batcher:
         y: np.ndarray,
         markings: Sequence[np.ndarray | None] | None,
         finish: Callable[[Predictions], T],
+        alone: bool = False,
     ) -> T:
         """Predicts N tracks and returns finish(predictions), computed on a worker thread.
 
         x, y: (N, HISTORY_STEPS) m, already validated; markings: per track (M,) m or None for the
-        model's road, or None for all on the model's road. Raises Overloaded if the queue cannot
-        take N more tracks, ShuttingDown once closed.
+        model's road, or None for all on the model's road. alone: the caller has no other work
+        on its way here (no other request in flight); then a submission of at most
+        inline_max_tracks on one road, while nothing is queued or running, is computed on the
+        caller's thread. Raises Overloaded if the queue cannot take N more tracks, ShuttingDown
+        once closed.
         """
         n = len(x)
         if n == 0:
             raise ValueError("submit needs at least one track")
+        groups = _group_by_road(markings, n)
+        if alone and n <= self.inline_max_tracks and len(groups) == 1 and self._idle():
+            (road_markings, _), = groups.values()
+            return self._run_inline(x, y, road_markings, finish)
         loop = asyncio.get_running_loop()
         job = _Job(x=x, y=y, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
         now = time.monotonic()
         pieces = [
             _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now)
-            for key, (m, rows) in _group_by_road(markings, n).items()
+            for key, (m, rows) in groups.items()
         ]
         with self._cond:
             if self._closed:
@@ -191,6 +205,30 @@ class Batcher:
             # Waking all of them cost each single-track request a futile wake-up per idle worker.
             self._cond.notify()
         return await job.future
+
+    def _idle(self) -> bool:
+        """Open, nothing queued and no worker running a batch (closed: False, submit then refuses)."""
+        with self._cond:
+            return not self._closed and not self._queue and self._busy_workers == 0
+
+    def _run_inline(
+        self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None, finish: Callable[[Predictions], T]
+    ) -> T:
+        """The worker's steps (predict, then finish) on the caller's thread, with the same metrics."""
+        self.metrics.stage_seconds.labels("queue_wait").observe(0.0)
+        self.metrics.batch_tracks.observe(len(x))
+        try:
+            with self.metrics.stage("inference"):
+                predictions = self._predict(x, y, markings)
+        except Exception:
+            logger.exception("predict failed on a batch of %d tracks", len(x))
+            raise
+        try:
+            with self.metrics.stage("serialise"):
+                return finish(predictions)
+        except Exception:
+            logger.exception("rendering predictions failed")
+            raise
 
     # Worker side ---------------------------------------------------------------------------
 
@@ -230,6 +268,7 @@ class Batcher:
                 batch.append(self._queue.popleft())
                 taken += len(piece.rows)
             self._queued -= taken
+            self._busy_workers += 1
             self.metrics.queue_tracks.set(self._queued)
             if self._queue:
                 self._cond.notify()  # let an idle worker take the rest in parallel
@@ -237,7 +276,11 @@ class Batcher:
 
     def _process(self, batch: list[_Piece]) -> None:
         started = time.monotonic()
-        self._process_groups(batch, started)
+        try:
+            self._process_groups(batch, started)
+        finally:
+            with self._cond:
+                self._busy_workers -= 1
         tracks = sum(len(piece.rows) for piece in batch)
         rate = tracks / max(time.monotonic() - started, 1e-6)
         with self._cond:

@@ -28,7 +28,7 @@ from starlette.routing import Match, Route
 from starlette.types import Scope
 
 from app import render, security
-from app.admission import AdmissionMiddleware
+from app.admission import AdmissionMiddleware, RequestsInFlight
 from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, contract_mismatches
 from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
@@ -78,6 +78,7 @@ class Runtime:
     def __init__(self, settings: Settings, predictor: PredictorLike | None = None):
         self.settings = settings
         self.metrics = Metrics()
+        self.requests_in_flight = RequestsInFlight()  # counted by AdmissionMiddleware
         self.predictor: PredictorLike | None = None
         self.batcher: Batcher | None = None
         self.not_ready_reason: str | None = "loading model"
@@ -148,6 +149,7 @@ class Runtime:
             max_wait_s=s.max_wait_ms / 1000.0,
             queue_limit_tracks=s.queue_limit_tracks,
             max_queue_wait_s=s.max_queue_wait_ms / 1000.0 if s.max_queue_wait_ms > 0 else None,
+            inline_max_tracks=s.inline_max_tracks,
             retry_after_s=s.retry_after_s,
             metrics=self.metrics,
         )
@@ -309,7 +311,11 @@ async def predict(request: Request) -> Response:
     with runtime.metrics.stage("validate"):
         batch = parse_predict_request(body, runtime.default_markings, settings.max_tracks_per_request)
     content = await runtime.batcher.submit(
-        batch.x, batch.y, batch.markings, partial(render.predict_response, runtime.model_ref, batch.track_ids)
+        batch.x,
+        batch.y,
+        batch.markings,
+        partial(render.predict_response, runtime.model_ref, batch.track_ids),
+        alone=len(batch.x) <= settings.inline_max_tracks and await runtime.requests_in_flight.alone(),
     )
     return Response(content, media_type="application/json")
 
@@ -435,6 +441,7 @@ def create_app(settings: Settings | None = None, predictor: PredictorLike | None
         max_in_flight=settings.max_in_flight_requests,
         refusal=lambda: runtime.batcher.refusal() if runtime.batcher is not None else None,
         retry_after_s=settings.retry_after_s,
+        in_flight=runtime.requests_in_flight,
     )  # innermost: a request without a valid key never takes a place in flight
     api_key = settings.api_key.get_secret_value() if settings.api_key is not None else None
     security.install(app, api_key, settings.cors_origins)  # before metrics, so metrics count refusals

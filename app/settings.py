@@ -79,6 +79,15 @@ class Settings(BaseSettings):
         ge=0.0,
         description="Refuse (503) new work while what is queued would take longer than this, ms; 0: no bound.",
     )
+    # A request this small, alone in flight while the workers are idle, is computed on the event
+    # loop: no batch to form, and the hand-offs to a worker and back cost about 0.3 ms of a 1.4 ms
+    # one-track request here. 4 tracks block the loop for about 0.6 ms, no longer than parsing a
+    # 64-track body does; under load requests are never alone and go to the workers.
+    inline_max_tracks: int = Field(
+        default=4,
+        ge=0,
+        description="Tracks of a lone request (none other in flight, workers idle) run on the event loop; 0: never.",
+    )
     retry_after_s: int = Field(default=1, ge=0, description="Retry-After sent with 503 answers, s.")
     # Admission before the body is read (app/admission.py). 128 is four times the 32 concurrent
     # clients the benchmark drives, and bounds what waits to 128 bodies of at most max_body_bytes.

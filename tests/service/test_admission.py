@@ -5,7 +5,10 @@ from __future__ import annotations
 import asyncio
 import json
 
-from app.admission import AdmissionMiddleware
+import pytest
+
+from app import admission
+from app.admission import AdmissionMiddleware, RequestsInFlight
 
 
 class HeldApp:
@@ -101,3 +104,41 @@ def test_a_failing_request_gives_its_place_back():
         return app.in_flight
 
     assert asyncio.run(main()) == 0
+
+
+def test_a_request_is_alone_only_with_none_other_in_flight_for_a_while(monkeypatch):
+    monkeypatch.setattr(admission, "CROWD_MEMORY_S", 0.05)
+
+    async def main():
+        requests = RequestsInFlight()
+        requests.enter()
+        first = await requests.alone()
+        requests.enter()  # a second one arrives
+        together = await requests.alone()
+        requests.leave()
+        just_after = await requests.alone()  # alone again, but the crowd was a moment ago
+        await asyncio.sleep(0.06)
+        later = await requests.alone()
+        requests.leave()
+        return first, together, just_after, later, requests.count
+
+    assert asyncio.run(main()) == (True, False, False, True, 0)
+
+
+@pytest.mark.parametrize("others", [1, 5])
+def test_requests_received_together_are_never_alone(others):
+    # Tasks started in one turn of the loop, as a burst read from several sockets: the first
+    # asks while the others have not counted themselves yet, and must still not be alone.
+    async def main():
+        requests = RequestsInFlight()
+
+        async def request() -> bool:
+            requests.enter()
+            try:
+                return await requests.alone()
+            finally:
+                requests.leave()
+
+        return await asyncio.gather(*(request() for _ in range(1 + others)))
+
+    assert asyncio.run(main()) == [False] * (1 + others)

@@ -20,6 +20,7 @@ class RecordingPredict:
 
     def __init__(self, gate: threading.Event | None = None, fail_on: float | None = None):
         self.calls: list[tuple[int, tuple | None]] = []
+        self.threads: list[str] = []  # name of the thread each call ran on
         self.entered = threading.Event()  # set once a worker is inside predict
         self.gate = gate
         self.fail_on = fail_on
@@ -31,6 +32,7 @@ class RecordingPredict:
             self.gate.wait(10.0)
         with self.lock:
             self.calls.append((len(x), None if markings is None else tuple(markings)))
+            self.threads.append(threading.current_thread().name)
         if self.fail_on is not None and np.any(y[:, -1] == self.fail_on):
             raise RuntimeError("boom")
         n = len(x)
@@ -204,3 +206,53 @@ def test_without_a_measured_rate_only_the_track_limit_refuses(make_batcher):
         return reason, await first, await second
 
     assert asyncio.run(main()) == (None, [0.0], [1.0])
+
+
+def test_a_lone_small_submission_runs_on_the_callers_thread_while_the_batcher_is_idle(make_batcher):
+    predict = RecordingPredict()
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=8, inline_max_tracks=2)
+    road = np.array([0.0, 3.66, 7.32])
+
+    async def main():
+        return [
+            await batcher.submit(*rows([1, 2]), None, last_y, alone=True),  # inline
+            await batcher.submit(*rows([3]), [road], last_y, alone=True),  # inline, its own road
+            await batcher.submit(*rows([4]), None, last_y),  # not alone: a worker
+            await batcher.submit(*rows([5, 6, 7]), None, last_y, alone=True),  # over inline_max_tracks
+            await batcher.submit(*rows([8, 9]), [road, None], last_y, alone=True),  # two roads: two calls
+        ]
+
+    answers = asyncio.run(main())
+    assert answers == [[1.0, 2.0], [3.0], [4.0], [5.0, 6.0, 7.0], [8.0, 9.0]]
+    main_thread = threading.current_thread().name
+    assert predict.threads[:2] == [main_thread, main_thread]
+    assert main_thread not in predict.threads[2:] and len(predict.threads) == 6
+    assert predict.calls[1] == (1, tuple(road))
+
+
+def test_a_lone_submission_waits_its_turn_while_a_worker_is_busy(make_batcher):
+    gate = threading.Event()
+    predict = RecordingPredict(gate)
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=8, inline_max_tracks=4)
+
+    async def main():
+        running = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
+        await asyncio.to_thread(predict.entered.wait, 5.0)
+        lone = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y, alone=True))
+        await asyncio.sleep(0.01)
+        assert batcher.queued_tracks == 1  # queued behind the running batch, not run beside it
+        gate.set()
+        return await running, await lone
+
+    assert asyncio.run(main()) == ([0.0], [1.0])
+    assert threading.current_thread().name not in predict.threads
+
+
+def test_an_inline_failure_reaches_the_caller_and_a_closed_batcher_refuses_inline_too(make_batcher):
+    batcher = make_batcher(RecordingPredict(fail_on=13.0), workers=1, inline_max_tracks=4)
+    with pytest.raises(RuntimeError, match="boom"):
+        asyncio.run(batcher.submit(*rows([13]), None, last_y, alone=True))
+    assert asyncio.run(batcher.submit(*rows([14]), None, last_y, alone=True)) == [14.0]
+    batcher.close()
+    with pytest.raises(ShuttingDown):
+        asyncio.run(batcher.submit(*rows([15]), None, last_y, alone=True))
