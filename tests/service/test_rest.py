@@ -192,8 +192,14 @@ class SlowPredictor:
 
 def test_full_queue_answers_503_with_retry_after_at_once(make_client, predictor, make_history, wait_until):
     slow = SlowPredictor(predictor)
+    # inline_max_tracks=0: the first request must be held by the worker, not on the event loop.
     client = make_client(
-        served=slow, workers=1, queue_limit_tracks=2, max_tracks_per_request=1, max_tracks_per_stream=1
+        served=slow,
+        workers=1,
+        queue_limit_tracks=2,
+        max_tracks_per_request=1,
+        max_tracks_per_stream=1,
+        inline_max_tracks=0,
     )
     batcher = client.app.state.runtime.batcher
     body = body_of({"track_id": "831", **make_history()})
