@@ -10,8 +10,10 @@ A large request is split across batches (and so across workers); a small one sha
 others. A small submission that is alone (its caller says so) while the batcher is idle runs on
 the caller's thread instead, if `inline_max_tracks` allows: with nobody to batch with, the two
 thread hand-offs (wake a worker, wake the event loop) are pure cost, about 0.3 ms of a 1.4 ms
-one-track request measured here. `submit` raises Overloaded at once when the queue is full, or when the work already queued
-would keep a new submission waiting longer than `max_queue_wait_s`: a 503 now is more useful to a
+one-track request measured here.
+
+`submit` raises Overloaded at once when the queue is full, or when the work already queued would
+keep a new submission waiting longer than `max_queue_wait_s`: a 503 now is more useful to a
 driving stack than an answer that comes too late (BentoML does the same). The wait is estimated
 from the drain rate the workers measured on their recent batches, so the bound holds on any
 machine; the track limit stays as the hard bound on memory.

@@ -26,7 +26,7 @@ OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
     ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
     ("max_queue_wait_ms", float, "refuse new work while the queue holds over this much work, ms (default 250; 0: off)"),
-    ("inline_max_tracks", int, "a lone request of at most this many tracks runs on the event loop (default 4; 0: never)"),
+    ("inline_max_tracks", int, "a lone request of at most this many tracks runs on the event loop (default 4; 0: off)"),
     ("retry_after_s", int, "Retry-After of 503 answers, s (default 1)"),
     ("max_in_flight_requests", int, "POST /v1/predict requests in flight beyond which 503 comes unread (default 128)"),
     ("max_tracks_per_request", int, "tracks per POST /v1/predict (default 1024)"),

@@ -118,9 +118,14 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tupl
 
     event_predictions = predict_windows(predictor, event_windows)
     series = anticipation_series(event_predictions, event_windows, events)
+    true, best, ttc = test_windows.intention, predictions.best, test_windows.time_to_crossing_s
     result = {
         **methods,
-        "intention": metrics.classification_report(test_windows.intention, predictions.best),
+        "intention": {
+            **metrics.classification_report(true, best),
+            "recall_by_time_to_crossing": metrics.recall_by_time_to_crossing(true, best, ttc),
+            "false_alarms": metrics.false_alarms(true, best, ttc),
+        },
         "anticipation": metrics.anticipation(
             [(s["time_before_crossing_s"], s["probability"]) for s in series]
         ),

@@ -117,6 +117,62 @@ def classification_report(true, pred, classes: Sequence[str] = INTENTIONS) -> di
     }
 
 
+RECALL_BINS_S: tuple[float, ...] = (-0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+"""Edges (s) of the time-to-crossing bins over which recall_by_time_to_crossing is reported: from
+the windows that end just after the crossing while still observed in the old lane (down to
+-crossing_grace_s, training/data/windows.py) to the longest label lead (anticipation_s)."""
+
+
+def _windows_with_crossing_times(true, pred, time_to_crossing_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(true, pred) as class indices and time_to_crossing_s as float64, all (N,), or ValueError."""
+    t = _class_indices("true", true, INTENTIONS)
+    p = _class_indices("pred", pred, INTENTIONS)
+    ttc = np.asarray(time_to_crossing_s, dtype=np.float64)
+    if not (t.shape == p.shape == ttc.shape):
+        raise ValueError(f"true, pred and time_to_crossing_s differ in shape: {t.shape}, {p.shape}, {ttc.shape}")
+    return t, p, ttc
+
+
+def recall_by_time_to_crossing(true, pred, time_to_crossing_s, edges: Sequence[float] = RECALL_BINS_S) -> list[dict]:
+    """Recall of the lane-change windows, binned by how long before their crossing they end.
+
+    true, pred: (N,) class indices (KEEP = 0); time_to_crossing_s: (N,) s from each window's last
+    observed step to the crossing of the change it carries (NaN for keep windows). Returns one
+    {"from_s", "to_s", "windows", "recall"} per bin [from_s, to_s) (the last one closed) of the
+    change windows (true != KEEP), recall = fraction predicted as their own direction (0.0 for an empty bin). Where a
+    model recognises changes, and where it cannot yet: the macro-F1 in one number hides it.
+    """
+    t, p, ttc = _windows_with_crossing_times(true, pred, time_to_crossing_s)
+    change = t != 0
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        below_hi = ttc <= hi if hi == edges[-1] else ttc < hi
+        in_bin = change & (ttc >= lo) & below_hi
+        n = int(in_bin.sum())
+        recall = _ratio(np.sum(p[in_bin] == t[in_bin]), n)
+        rows.append({"from_s": float(lo), "to_s": float(hi), "windows": n, "recall": recall})
+    return rows
+
+
+def false_alarms(true, pred, time_to_crossing_s) -> dict:
+    """Keep windows predicted as a lane change, split by whether a crossing follows.
+
+    Same inputs as recall_by_time_to_crossing, except that time_to_crossing_s of a keep window is
+    the time to the next crossing within the future horizon, NaN if there is none. Returns
+    {"keep_windows", "predicted_change", "before_a_crossing", "no_crossing_ahead"}: the alarms raised
+    early for a change that does come (before_a_crossing), and those for one that never comes in
+    the horizon (a manoeuvre abandoned, a drift within the lane).
+    """
+    t, p, ttc = _windows_with_crossing_times(true, pred, time_to_crossing_s)
+    alarm = (t == 0) & (p != 0)
+    return {
+        "keep_windows": int(np.sum(t == 0)),
+        "predicted_change": int(alarm.sum()),
+        "before_a_crossing": int(np.sum(alarm & np.isfinite(ttc))),
+        "no_crossing_ahead": int(np.sum(alarm & ~np.isfinite(ttc))),
+    }
+
+
 def anticipation_time(time_before_crossing_s, probability, threshold: float = RECOGNITION_THRESHOLD) -> float:
     """Anticipation time (s) of one lane-change event; 0.0 when it is not recognised.
 

@@ -98,6 +98,23 @@ def render(metrics: dict, manifest: dict, plots: dict[str, str], command: str) -
         )
     lines += ["", "Confusion matrix (rows true, columns predicted; keep, left, right):", ""]
     lines += ["    " + " ".join(f"{v:7d}" for v in row) for row in intention["confusion_matrix"]]
+    if "recall_by_time_to_crossing" in intention:  # reports from before these were measured lack them
+        lines += [
+            "",
+            "Recall of the lane-change windows by how long before the crossing they end:",
+            "",
+            "| time to crossing (s) | windows | recall |",
+            "|---|---|---|",
+        ]
+        for b in intention["recall_by_time_to_crossing"]:
+            lines.append(f"| {b['from_s']:.1f} to {b['to_s']:.1f} | {b['windows']} | {b['recall']:.2f} |")
+        f = intention["false_alarms"]
+        lines += [
+            "",
+            f"False alarms: {f['predicted_change']} of {f['keep_windows']} keep windows predicted as a change; "
+            f"{f['before_a_crossing']} before a crossing that does come within 5 s (early), "
+            f"{f['no_crossing_ahead']} with no crossing ahead (an abandoned manoeuvre or a drift within the lane).",
+        ]
     a = metrics["anticipation"]
     lines += [
         "",

@@ -382,3 +382,29 @@ def test_plots_close_their_figures(tmp_path):
 
     plots.plot_rmse({"m": {"rmse_lon_m": [1] * 5, "rmse_lat_m": [1] * 5}}, tmp_path / "a.png")
     assert plt.get_fignums() == []
+
+
+def test_recall_by_time_to_crossing_counts_each_change_window_in_its_bin():
+    nan = float("nan")
+    true = [0, 1, 1, 2, 1, 2, 0]
+    pred = [1, 1, 0, 2, 2, 2, 0]  # the keep false alarm must not count; a wrong direction is a miss
+    ttc = [nan, 0.2, 0.4, 1.2, 1.3, 3.0, 3.0]  # the last bin is closed
+    rows = metrics.recall_by_time_to_crossing(true, pred, ttc, edges=(0.0, 0.5, 1.0, 2.0, 3.0))
+    bins = [(r["from_s"], r["to_s"], r["windows"]) for r in rows]
+    assert bins == [(0.0, 0.5, 2), (0.5, 1.0, 0), (1.0, 2.0, 2), (2.0, 3.0, 1)]
+    assert [r["recall"] for r in rows] == [0.5, 0.0, 0.5, 1.0]
+
+
+def test_false_alarms_are_split_by_whether_a_crossing_follows():
+    nan = float("nan")
+    true = [0, 0, 0, 0, 1]
+    pred = [1, 2, 0, 1, 0]
+    ttc = [4.0, nan, nan, nan, 1.0]
+    assert metrics.false_alarms(true, pred, ttc) == {
+        "keep_windows": 4,
+        "predicted_change": 3,
+        "before_a_crossing": 1,
+        "no_crossing_ahead": 2,
+    }
+    with pytest.raises(ValueError, match="shape"):
+        metrics.false_alarms(true, pred[:-1], ttc)

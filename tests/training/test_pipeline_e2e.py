@@ -59,7 +59,10 @@ def test_report_holds_every_method_and_the_intention_metrics(trained):
             assert len(values) == 5 and all(np.isfinite(values)), (method, key)
         # Errors grow with the horizon for every method on real traffic.
         assert metrics[method]["rmse_m"][4] > metrics[method]["rmse_m"][0], method
-    assert set(metrics["intention"]) >= {"accuracy", "macro_f1", "per_class", "confusion_matrix"}
+    assert set(metrics["intention"]) >= {
+        *("accuracy", "macro_f1", "per_class", "confusion_matrix"),
+        *("recall_by_time_to_crossing", "false_alarms"),
+    }
     assert metrics["counts"]["events"] > 0 and metrics["counts"]["windows"] > 0
     assert set(metrics["anticipation"]) >= {"median_s", "p10_s", "recognised_before_crossing"}
     assert load_manifest(trained)["metrics"] == metrics
