@@ -20,8 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-"""The shipped model, inside the model store: the default when it is there."""
-
 DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"
 
 
