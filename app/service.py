@@ -349,6 +349,12 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
             counted_tracks = state.track_count
     except WebSocketDisconnect:
         pass
+    except asyncio.CancelledError:
+        # uvicorn cancels the handlers still running when its graceful shutdown times out: here a
+        # stream whose client stopped reading, so that its answer cannot be sent. Re-raised, the
+        # cancellation would be logged as an application error with a traceback; the handler ends
+        # here instead, which is all the cancellation asked for, and says so in one line.
+        logger.warning("stream ended by the shutdown while its client was not reading its answers")
     finally:
         metrics.open_streams.dec()
         metrics.stream_tracks.dec(counted_tracks)

@@ -160,3 +160,41 @@ def test_sigterm_lets_requests_in_flight_finish_and_refuses_new_ones(untrained_m
         assert r.status_code == 200, r.text[:300]
         assert [p["track_id"] for p in r.json()["predictions"]] == [str(i) for i in range(TRACKS)]
     assert "Traceback" not in s.output(), s.output()
+
+
+@pytest.mark.slow
+def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_model_dir, tmp_path):
+    # The client floods frames and reads nothing, so the handler ends up blocked sending an answer
+    # and uvicorn has to cancel it once its graceful shutdown times out.
+    from websockets.sync.client import connect
+
+    from app.cli_serve import GRACEFUL_SHUTDOWN_S
+    from tests.service.test_stream_abuse import _frame
+
+    s = Server(untrained_model_dir, tmp_path / "serve.log")
+    stop = threading.Event()
+    try:
+        s.wait_ready()
+        with connect(s.url.replace("http://", "ws://") + "/v1/stream", max_size=None) as ws:
+
+            def flood() -> None:
+                try:
+                    for k in range(100_000):
+                        if stop.is_set():
+                            return
+                        ws.send(json.dumps(_frame(0.1 * k, 100)))
+                except Exception:
+                    pass  # the server closed the connection under it
+
+            sender = threading.Thread(target=flood, daemon=True)
+            sender.start()
+            time.sleep(2.0)  # long enough to fill the socket buffers both ways
+            s.process.send_signal(signal.SIGTERM)
+            code = s.process.wait(GRACEFUL_SHUTDOWN_S + 10)
+            stop.set()
+    finally:
+        stop.set()
+        s.stop()
+    assert code == 0, s.output()
+    assert "Traceback" not in s.output(), s.output()
+    assert "stream ended by the shutdown while its client was not reading" in s.output()
