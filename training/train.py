@@ -5,6 +5,10 @@ validation stops improving), halved whenever the validation loss has not improve
 `lr_patience` epochs, with early stopping after `patience` epochs without improvement; the best
 validation state is kept. Lane changes are rare, so the intention loss weights each class by
 the inverse of its training frequency (normalised to mean 1).
+
+Seeded by TrainConfig.seed: the initial weights (torch's generator, seeded just before each
+network is built; torch seeds it at random in every new process otherwise) and the epoch draws
+(numpy). The same seed, data and number of epochs give the same networks.
 """
 
 from __future__ import annotations
@@ -94,7 +98,6 @@ def _fit(
     log: EpochLog,
 ) -> dict:
     """Generic loop: Adadelta, plateau schedule, early stopping, best state restored."""
-    torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     optimiser = torch.optim.Adadelta(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -152,6 +155,7 @@ def _fit(
 def train_intention(train: NetworkInputs, val: NetworkInputs, config: TrainConfig, log: EpochLog):
     """Trains the intention network; returns (IntentionNet, summary dict)."""
     mean, std = feature_statistics(train.intention_features)
+    torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
     model = IntentionNet(mean, std)
     weights = torch.as_tensor(class_weights(train.intention, config.class_weight_power), dtype=torch.float32)
     criterion = nn.CrossEntropyLoss(weight=weights)
@@ -189,6 +193,7 @@ def train_trajectory(
     mean, std = feature_statistics(features_train)
     last_x_dev = features_train[:, -1, 3].astype(np.float64)
     x_scale = float(np.std(x_dev_train[:, -1] - last_x_dev))
+    torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
     model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]))
     time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
     time_t = torch.tensor(time_s, dtype=torch.float32)  # a copy: the core's arrays are read-only

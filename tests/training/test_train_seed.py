@@ -1,0 +1,47 @@
+"""Training is seeded: the same seed gives the same networks, another seed other networks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from app.core.contract import HISTORY_STEPS, HORIZON_STEPS
+from training.prepare import NetworkInputs
+from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
+
+
+def _inputs(n: int, rng: np.random.Generator) -> NetworkInputs:
+    """Random but well-formed inputs of n windows; the values only need to be trainable."""
+    features = rng.normal(size=(n, HISTORY_STEPS, 8)).astype(np.float32)
+    x_dev = rng.normal(scale=0.3, size=(n, HORIZON_STEPS))
+    return NetworkInputs(
+        intention_features=features,
+        trajectory_features=features + 0.1,
+        intention=rng.integers(0, 3, n),
+        y0=np.zeros(n),
+        v0=rng.uniform(5.0, 25.0, n),
+        y_rel_true=np.cumsum(rng.uniform(0.5, 2.5, (n, HORIZON_STEPS)), axis=1),
+        target_centre=np.full(n, 5.5),
+        keep_centre=np.full(n, 5.5),
+        x_dev_true=x_dev,
+        x_dev_keep_true=x_dev,
+    )
+
+
+@pytest.mark.parametrize("train", [train_intention, train_trajectory], ids=["intention", "trajectory"])
+def test_the_same_seed_trains_the_same_network(train):
+    rng = np.random.default_rng(7)
+    train_set, val_set = _inputs(48, rng), _inputs(16, rng)
+    config = TrainConfig(max_epochs=2, batch_size=16)
+
+    def weights(seed: int) -> dict[str, torch.Tensor]:
+        net, _ = train(train_set, val_set, dataclasses.replace(config, seed=seed), EpochLog(None))
+        return net.state_dict()
+
+    first, again, other = weights(0), weights(0), weights(1)
+    assert first.keys() == again.keys()
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert not all(torch.equal(first[k], other[k]) for k in first)
