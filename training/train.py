@@ -4,7 +4,8 @@ Optimiser: Adadelta starting at learning rate 1.0 (the paper starts at 1.0 and l
 validation stops improving), halved whenever the validation loss has not improved for
 `lr_patience` epochs, with early stopping after `patience` epochs without improvement; the best
 validation state is kept. Lane changes are rare, so the intention loss weights each class by
-the inverse of its training frequency (normalised to mean 1).
+a power of the inverse of its training frequency (class_weight_power; 0.5, its square root, by
+default), normalised to mean 1.
 
 Seeded by TrainConfig.seed: the initial weights (torch's generator, seeded just before each
 network is built; torch seeds it at random in every new process otherwise) and the epoch draws
