@@ -169,7 +169,7 @@ def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_m
     from websockets.sync.client import connect
 
     from app.cli_serve import GRACEFUL_SHUTDOWN_S
-    from tests.service.test_stream_abuse import _frame
+    from tests.service.test_stream_abuse import _answered_frames, _frame
 
     s = Server(untrained_model_dir, tmp_path / "serve.log")
     stop = threading.Event()
@@ -188,7 +188,14 @@ def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_m
 
             sender = threading.Thread(target=flood, daemon=True)
             sender.start()
-            time.sleep(2.0)  # long enough to fill the socket buffers both ways
+            # Until the server holds back: its answered-frame count stops growing for a second
+            # once the socket buffers are full both ways and the handler waits to send.
+            counts: list[float] = []
+            deadline = time.monotonic() + 30.0
+            while not (len(counts) > 4 and counts[-1] > 0 and counts[-1] == counts[-5]):
+                assert time.monotonic() < deadline, f"the server never held back: {counts[-5:]}"
+                time.sleep(0.25)
+                counts.append(_answered_frames(s))
             s.process.send_signal(signal.SIGTERM)
             code = s.process.wait(GRACEFUL_SHUTDOWN_S + 10)
             stop.set()
