@@ -69,9 +69,12 @@ class RequestsInFlight:
         the answer is no for CROWD_MEMORY_S after any moment of two in flight, and yes only after
         one turn of the loop, in which the requests already received get to count themselves.
         """
-        if self._count > 1 or time.monotonic() - self._crowded_at < CROWD_MEMORY_S:
+        if not self._quiet():
             return False
         await asyncio.sleep(0)
+        return self._quiet()
+
+    def _quiet(self) -> bool:
         return self._count <= 1 and time.monotonic() - self._crowded_at >= CROWD_MEMORY_S
 
 

@@ -184,7 +184,7 @@ class Batcher:
         if n == 0:
             raise ValueError("submit needs at least one track")
         groups = _group_by_road(markings, n)
-        if alone and n <= self.inline_max_tracks and len(groups) == 1 and self._idle():
+        if alone and self.may_run_inline(n) and len(groups) == 1 and self._idle():
             (road_markings, _), = groups.values()
             return self._run_inline(x, y, road_markings, finish)
         loop = asyncio.get_running_loop()
@@ -207,6 +207,10 @@ class Batcher:
             # Waking all of them cost each single-track request a futile wake-up per idle worker.
             self._cond.notify()
         return await job.future
+
+    def may_run_inline(self, n: int) -> bool:
+        """Whether a submission of n tracks is small enough to run on its caller's thread."""
+        return n <= self.inline_max_tracks
 
     def _idle(self) -> bool:
         """Open, nothing queued and no worker running a batch (closed: False, submit then refuses)."""

@@ -315,7 +315,8 @@ async def predict(request: Request) -> Response:
         batch.y,
         batch.markings,
         partial(render.predict_response, runtime.model_ref, batch.track_ids),
-        alone=len(batch.x) <= settings.inline_max_tracks and await runtime.requests_in_flight.alone(),
+        # Only a request small enough to be inlined asks: alone() costs a turn of the event loop.
+        alone=runtime.batcher.may_run_inline(len(batch.x)) and await runtime.requests_in_flight.alone(),
     )
     return Response(content, media_type="application/json")
 

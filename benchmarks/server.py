@@ -125,17 +125,18 @@ class ServerProcess:
                 return line.split(":", 1)[1].strip()
         raise ServerError(f"/proc/{self.pid}/status has no {key}")
 
-    def peak_rss_bytes(self) -> int:
-        """Peak resident set size so far (VmHWM), bytes."""
-        value, unit = self._status_field("VmHWM").split()
+    def _status_bytes(self, key: str) -> int:
+        value, unit = self._status_field(key).split()
         assert unit == "kB", unit
         return int(value) * 1024
 
+    def peak_rss_bytes(self) -> int:
+        """Peak resident set size so far (VmHWM), bytes."""
+        return self._status_bytes("VmHWM")
+
     def rss_bytes(self) -> int:
         """Resident set size now (VmRSS), bytes."""
-        value, unit = self._status_field("VmRSS").split()
-        assert unit == "kB", unit
-        return int(value) * 1024
+        return self._status_bytes("VmRSS")
 
     def open_fds(self) -> int:
         """File descriptors the server holds open now."""

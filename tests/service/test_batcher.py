@@ -50,6 +50,14 @@ def last_y(predictions: Predictions) -> list[float]:
     return predictions.mode_y[:, 0, 0].tolist()
 
 
+async def submit_held(batcher: Batcher, predict: RecordingPredict, value: float) -> asyncio.Future:
+    """Submits one track and returns once a worker is inside predict with it (held there while
+    predict's gate is closed); the future gives its answer."""
+    held = asyncio.ensure_future(batcher.submit(*rows([value]), None, last_y))
+    await asyncio.to_thread(predict.entered.wait, 5.0)
+    return held
+
+
 @pytest.fixture
 def make_batcher():
     batchers: list[Batcher] = []
@@ -100,8 +108,7 @@ def test_a_full_queue_refuses_at_once(make_batcher):
     batcher = make_batcher(predict, workers=1, max_batch_tracks=1, queue_limit_tracks=2)
 
     async def main():
-        first = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
-        await asyncio.to_thread(predict.entered.wait, 5.0)  # the worker holds it
+        first = await submit_held(batcher, predict, 0.0)
         queued = asyncio.ensure_future(batcher.submit(*rows([1, 2]), None, last_y))
         await asyncio.sleep(0.01)
         assert batcher.queued_tracks == 2
@@ -133,8 +140,7 @@ def test_closing_refuses_what_is_still_queued(make_batcher):
     batcher = make_batcher(predict, workers=1, max_batch_tracks=1)
 
     async def main():
-        running = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
-        await asyncio.to_thread(predict.entered.wait, 5.0)
+        running = await submit_held(batcher, predict, 0.0)
         queued = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
         await asyncio.sleep(0.01)
         closer = asyncio.get_running_loop().run_in_executor(None, batcher.close)
@@ -174,8 +180,7 @@ def test_work_that_would_wait_longer_than_the_bound_is_refused(make_batcher):
         await batcher.submit(*rows([0]), None, last_y)  # measures the rate
         assert batcher.refusal() is None  # nothing queued: never refused, whatever its size
         gate.clear()
-        held = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
-        await asyncio.to_thread(predict.entered.wait, 5.0)
+        held = await submit_held(batcher, predict, 1.0)
         queued = asyncio.ensure_future(batcher.submit(*rows([2, 3]), None, last_y))  # ~100 ms of work
         await asyncio.sleep(0.01)
         admitted = asyncio.ensure_future(batcher.submit(*rows([4]), None, last_y))  # ahead: 2 tracks, 0.1 s
@@ -197,8 +202,7 @@ def test_without_a_measured_rate_only_the_track_limit_refuses(make_batcher):
     batcher = make_batcher(predict, workers=1, max_batch_tracks=1, max_queue_wait_s=1e-9)
 
     async def main():
-        first = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
-        await asyncio.to_thread(predict.entered.wait, 5.0)
+        first = await submit_held(batcher, predict, 0.0)
         second = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y))
         await asyncio.sleep(0.01)
         reason = batcher.refusal()
@@ -236,8 +240,7 @@ def test_a_lone_submission_waits_its_turn_while_a_worker_is_busy(make_batcher):
     batcher = make_batcher(predict, workers=1, max_batch_tracks=8, inline_max_tracks=4)
 
     async def main():
-        running = asyncio.ensure_future(batcher.submit(*rows([0]), None, last_y))
-        await asyncio.to_thread(predict.entered.wait, 5.0)
+        running = await submit_held(batcher, predict, 0.0)
         lone = asyncio.ensure_future(batcher.submit(*rows([1]), None, last_y, alone=True))
         await asyncio.sleep(0.01)
         assert batcher.queued_tracks == 1  # queued behind the running batch, not run beside it
