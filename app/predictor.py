@@ -3,7 +3,7 @@
 No web framework here: the REST and WebSocket handlers, the benchmark's and the evaluation's
 callers all go through `Predictor.predict`. The order inside is the paper's: the intention
 network first, then each intention's target lane through the core, then the trajectory network
-once per intention (one batch of 3 N), then positions by eq. 9-11.
+once per intention (one batch of at most 3 N), then positions by eq. 9-11.
 """
 
 from __future__ import annotations
@@ -81,9 +81,7 @@ class PredictionPipeline:
         intentions = np.arange(len(contract.INTENTIONS))
         # (3, N) target centre of every (intention, track) pair; the batch is intention-major.
         centres = road.target_centre(lane[None, :], intentions[:, None], markings)
-        batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
-        outputs = self._trajectory_fn(batch).astype(np.float64)
-        outputs = outputs.reshape(len(intentions), n, contract.HORIZON_STEPS, 2)
+        outputs = self._trajectories(tracks, markings, centres)
 
         a_y, x_dev = outputs[..., 0], outputs[..., 1]
         mode_y = kinematics.integrate_longitudinal(
@@ -99,6 +97,29 @@ class PredictionPipeline:
             mode_y=mode_y.transpose(1, 0, 2),
             time_s=self.time_s,
         )
+
+
+    def _trajectories(self, tracks: features.SmoothedTracks, markings: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """(3, N, HORIZON_STEPS, 2) trajectory-network outputs for every (intention, track) pair.
+
+        centres: (3, N) m, each pair's target-lane centre. A change off the road is clamped to the
+        current lane (road.target_lane), so its features, and hence its outputs, are exactly those
+        of keep: the network runs on the distinct pairs only (a vehicle in an edge lane costs two
+        rows, not three; the trajectory network is most of the model's time) and keep's rows are
+        copied into the others.
+        """
+        k, n = centres.shape
+        batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
+        changes_differ = centres[1:] != centres[0]  # (k - 1, N)
+        if changes_differ.all():  # no vehicle in an edge lane: nothing to skip
+            return self._trajectory_fn(batch).astype(np.float64).reshape(k, n, contract.HORIZON_STEPS, 2)
+        distinct = np.concatenate([np.ones((1, n), dtype=bool), changes_differ]).ravel()
+        outputs = np.empty((k * n, contract.HORIZON_STEPS, 2))
+        outputs[distinct] = self._trajectory_fn(batch[distinct])
+        outputs = outputs.reshape(k, n, contract.HORIZON_STEPS, 2)
+        for mode, differs in enumerate(changes_differ, start=1):
+            outputs[mode, ~differs] = outputs[0, ~differs]
+        return outputs
 
 
 class Predictor(PredictionPipeline):
