@@ -22,7 +22,7 @@ OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("intra_op_threads", int, "ONNX Runtime intra-op threads per call (default 1)"),
     ("inter_op_threads", int, "ONNX Runtime inter-op threads (default 1)"),
     ("workers", int, "inference worker threads (default 2: one per core)"),
-    ("max_batch_tracks", int, "most tracks per inference call (default 32)"),
+    ("max_batch_tracks", int, "most tracks per inference call (default 16)"),
     ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
     ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
     ("max_queue_wait_ms", float, "refuse new work while the queue holds over this much work, ms (default 250; 0: off)"),

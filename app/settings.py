@@ -60,9 +60,12 @@ class Settings(BaseSettings):
     workers: int = Field(default=2, ge=1, description="Inference worker threads.")
 
     # Micro-batching
-    # 32: as fast per track as 64 in ONNX Runtime here, and a 64-track request then runs on both
-    # workers at once; measured 4,420 against 4,130 tracks/s, and 30 MB less resident memory.
-    max_batch_tracks: int = Field(default=32, ge=1, description="Most tracks in one inference call.")
+    # 16: per track, ONNX Runtime is as fast from 8 to 32 tracks a call (0.26 ms with the three
+    # modes) and slower at 64. Beside 8 and 32 (trajpred bench's scenarios, three alternations,
+    # medians): 32 clients 1,952 req/s (8: 1,906, 32: 1,904), 64-track requests 4,506 tracks/s
+    # (4,032 both), 15 MB less resident memory than 32. A 64-track request runs as four calls,
+    # two on each worker.
+    max_batch_tracks: int = Field(default=16, ge=1, description="Most tracks in one inference call.")
     # 0 by default, as Triton's max queue delay: a lone request is not held back, and batches still
     # form under load from what queues up while the workers are busy. Measured here: a 1 ms wait
     # added 1 ms to the 4 ms median of one-track requests from a sequential client.
