@@ -137,8 +137,8 @@ class Trajectory(BaseModel):
     """The most probable intention's trajectory."""
 
     t: Horizon = Field(description=f"s after the last observed step: {DT_S}, ..., {HORIZON_STEPS * DT_S:g}.")
-    x: Horizon = Field(description="Lateral positions, m.")
-    y: Horizon = Field(description="Longitudinal positions, m.")
+    x: Horizon = Field(description="Lateral positions, m (to the millimetre).")
+    y: Horizon = Field(description="Longitudinal positions, m (to the millimetre).")
 
 
 class Mode(BaseModel):

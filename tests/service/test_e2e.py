@@ -14,11 +14,13 @@ import pytest
 from websockets.sync.client import connect
 
 from app.core.contract import INTENTIONS
+from app.render import POSITION_DECIMALS
 from benchmarks.server import ServerProcess, free_port, service_command
 
 pytestmark = pytest.mark.slow
 
-PARITY_M = 1e-4  # REST answer vs the offline PyTorch model, metres
+# REST answer vs the offline PyTorch model, m: float32 differences plus the answer's rounding
+PARITY_M = 1e-4 + 0.5 * 10.0**-POSITION_DECIMALS
 
 
 class Server(ServerProcess):
@@ -106,7 +108,10 @@ def test_stream_over_a_real_websocket_matches_rest(server):
         assert json.loads(ws.recv(timeout=10))["error"]["code"] == "out_of_order"
     rest = httpx.post(server.url + "/v1/predict", json={"tracks": tracks}).json()["predictions"]
     for streamed, posted in zip(answer["predictions"], rest, strict=True):
-        np.testing.assert_allclose(streamed["trajectory"]["y"], posted["trajectory"]["y"], atol=1e-6)
+        # within one millimetre step: float noise may tip a rounded value either way
+        np.testing.assert_allclose(
+            streamed["trajectory"]["y"], posted["trajectory"]["y"], atol=10.0**-POSITION_DECIMALS + 1e-9
+        )
 
 
 def test_metrics_report_what_happened(server):

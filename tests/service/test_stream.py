@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from app.core.contract import DT_S, HISTORY_STEPS
+from app.render import POSITION_DECIMALS
 from app.schemas import StreamAnswer
+
+ROUNDING_M = 0.5 * 10.0**-POSITION_DECIMALS + 1e-9  # answers give positions to the millimetre
 
 LANE_M = 3.6576
 T0 = 100.0
@@ -58,8 +61,8 @@ def test_predictions_from_the_50th_frame_on_warming_up_before(client, predictor)
                 want = predictor.predict(*window("b", k))
                 got = answer["predictions"][1]
                 best = int(want.best[0])
-                np.testing.assert_allclose(got["trajectory"]["x"], want.mode_x[0, best], atol=1e-6)
-                np.testing.assert_allclose(got["trajectory"]["y"], want.mode_y[0, best], atol=1e-6)
+                np.testing.assert_allclose(got["trajectory"]["x"], want.mode_x[0, best], atol=ROUNDING_M)
+                np.testing.assert_allclose(got["trajectory"]["y"], want.mode_y[0, best], atol=ROUNDING_M)
 
 
 def test_a_dropped_track_stops_being_predicted_and_warms_up_again(make_client):
@@ -90,7 +93,7 @@ def test_a_short_gap_keeps_the_window(client, predictor):
         assert [p["track_id"] for p in answer["predictions"]] == ["a", "b"]
         # b's positions are linear in k, so interpolating over the gap restores the true window
         want = predictor.predict(*window("b", 53))
-        np.testing.assert_allclose(answer["predictions"][1]["modes"][0]["y"], want.mode_y[0, want.best[0]], atol=1e-6)
+        np.testing.assert_allclose(answer["predictions"][1]["modes"][0]["y"], want.mode_y[0, want.best[0]], atol=ROUNDING_M)
 
 
 def test_a_frame_not_later_than_the_last_is_an_error_and_the_connection_stays(client):
@@ -172,7 +175,7 @@ def test_lane_markings_are_kept_once_sent(client, predictor):
         want = predictor.predict(np.full((1, 50), 5.0), 1.5 * np.arange(50)[None, :], np.array(narrow))
         got = answer["predictions"][0]
         assert got["intention"]["keep"] == pytest.approx(want.probabilities[0, 0], abs=1e-6)
-        np.testing.assert_allclose(got["modes"][0]["x"], want.mode_x[0, want.best[0]], atol=1e-6)
+        np.testing.assert_allclose(got["modes"][0]["x"], want.mode_x[0, want.best[0]], atol=ROUNDING_M)
 
         ws.send_text(json.dumps({"t": frame_time(50), "tracks": [{"track_id": "z", "x": 9.5, "y": 0.0}]}))
         error = ws.receive_json()["error"]
