@@ -18,6 +18,9 @@ import onnxruntime as ort
 from app.core import contract, features, kinematics, road
 from app.core.manifest import load_manifest
 
+KEEP = contract.INTENTIONS.index("keep")
+assert KEEP == 0, "the trajectory batch and its deduplication put keep's rows first"
+
 
 @dataclass(frozen=True)
 class Predictions:
@@ -74,22 +77,19 @@ class PredictionPipeline:
         """
         markings = self.default_markings if markings is None else markings
         tracks = features.smooth_tracks(x, y)
-        n = tracks.x.shape[0]
-        probabilities = self._intention_fn(features.intention_features(tracks, markings)).astype(np.float64)
-
         lane = features.current_lane_of(tracks, markings)
         intentions = np.arange(len(contract.INTENTIONS))
         # (3, N) target centre of every (intention, track) pair; the batch is intention-major.
         centres = road.target_centre(lane[None, :], intentions[:, None], markings)
-        outputs = self._trajectories(tracks, markings, centres)
+        per_intention = features.features_per_target(tracks, markings, centres)  # (3, N, T, F)
+        # The intention network's input takes x_dev from the current lane's centre
+        # (features.intention_features), which is keep's target: the same tensor.
+        probabilities = self._intention_fn(per_intention[KEEP]).astype(np.float64)
+        outputs = self._trajectories(per_intention, centres)
 
         a_y, x_dev = outputs[..., 0], outputs[..., 1]
-        mode_y = kinematics.integrate_longitudinal(
-            np.broadcast_to(tracks.y[:, -1], (len(intentions), n)),
-            np.broadcast_to(tracks.v_y[:, -1], (len(intentions), n)),
-            a_y,
-            contract.DT_S,
-        )
+        # y0, v0 (N,) broadcast over the modes of a_y (3, N, H).
+        mode_y = kinematics.integrate_longitudinal(tracks.y[:, -1], tracks.v_y[:, -1], a_y, contract.DT_S)
         mode_x = kinematics.lateral_positions(x_dev, centres)
         return Predictions(
             probabilities=probabilities,
@@ -98,18 +98,18 @@ class PredictionPipeline:
             time_s=self.time_s,
         )
 
-
-    def _trajectories(self, tracks: features.SmoothedTracks, markings: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    def _trajectories(self, per_intention: np.ndarray, centres: np.ndarray) -> np.ndarray:
         """(3, N, HORIZON_STEPS, 2) trajectory-network outputs for every (intention, track) pair.
 
-        centres: (3, N) m, each pair's target-lane centre. A change off the road is clamped to the
-        current lane (road.target_lane), so its features, and hence its outputs, are exactly those
-        of keep: the network runs on the distinct pairs only (a vehicle in an edge lane costs two
-        rows, not three; the trajectory network is most of the model's time) and keep's rows are
-        copied into the others.
+        per_intention: (3, N, T, F) float32 features of each pair; centres: (3, N) m, each pair's
+        target-lane centre; both in INTENTIONS order, keep first. A change off the road is clamped
+        to the current lane (road.target_lane), so its features, and hence its outputs, are
+        exactly those of keep: the network runs on the distinct pairs only (a vehicle in an edge
+        lane costs two rows, not three; the trajectory network is most of the model's time) and
+        keep's rows are copied into the others.
         """
         k, n = centres.shape
-        batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
+        batch = per_intention.reshape((k * n,) + per_intention.shape[2:])
         changes_differ = centres[1:] != centres[0]  # (k - 1, N)
         if changes_differ.all():  # no vehicle in an edge lane: nothing to skip
             return self._trajectory_fn(batch).astype(np.float64).reshape(k, n, contract.HORIZON_STEPS, 2)

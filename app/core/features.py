@@ -18,8 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import road
-from app.core.contract import DT_S, N_FEATURES
+from app.core.contract import DT_S, FEATURE_NAMES, N_FEATURES
 from app.core.smoothing import derivative_matrices
+
+X_DEV = FEATURE_NAMES.index("x_dev")
+"""Index of the one feature that depends on the target lane."""
 
 
 class FeatureInputError(ValueError):
@@ -81,6 +84,20 @@ def assemble_features(tracks: SmoothedTracks, markings: np.ndarray, target_centr
         (x_rel, tracks.x_dot, tracks.x_ddot, x_dev, tracks.x_dot, tracks.x_ddot, tracks.v_y, tracks.a_y)
     ):
         out[..., i] = column
+    return out
+
+
+def features_per_target(tracks: SmoothedTracks, markings: np.ndarray, target_centres: np.ndarray) -> np.ndarray:
+    """assemble_features for K target hypotheses at once: (K, N, T, N_FEATURES) float32.
+
+    target_centres: (K, N) m. Row k equals assemble_features(tracks, markings, target_centres[k])
+    bit for bit; only x_dev depends on the target, so the other columns are computed once.
+    """
+    centres = np.asarray(target_centres, dtype=np.float64)
+    first = assemble_features(tracks, markings, centres[0])
+    out = np.empty((len(centres),) + first.shape, dtype=np.float32)
+    out[:] = first
+    out[1:, ..., X_DEV] = tracks.x[None] - centres[1:, :, None]
     return out
 
 

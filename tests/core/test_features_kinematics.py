@@ -57,6 +57,22 @@ def test_features_are_vectorised_row_by_row():
         assert np.allclose(together[i], alone[0], atol=1e-5)
 
 
+def test_features_per_target_equal_one_assembly_per_target_bit_for_bit():
+    rng = np.random.default_rng(2)
+    x = np.array([[1.2], [5.0], [9.6]]) + rng.normal(0, 0.2, (3, HISTORY_STEPS))  # one per lane
+    y = 10.0 * T + rng.normal(0, 0.2, (3, HISTORY_STEPS))
+    tracks = features.smooth_tracks(x, y)
+    lane = features.current_lane_of(tracks, MARKINGS)
+    centres = road.target_centre(lane[None, :], np.arange(3)[:, None], MARKINGS)  # keep, left, right
+    together = features.features_per_target(tracks, MARKINGS, centres)
+    assert together.shape == (3, 3, HISTORY_STEPS, len(FEATURE_NAMES)) and together.dtype == np.float32
+    for k in range(3):
+        np.testing.assert_array_equal(together[k], features.assemble_features(tracks, MARKINGS, centres[k]))
+    # The keep hypothesis is the intention network's input (x_dev from the current lane's centre).
+    np.testing.assert_array_equal(together[0], features.intention_features(tracks, MARKINGS))
+    assert not np.array_equal(together[1][1], together[0][1])  # a real left change differs in x_dev
+
+
 @pytest.mark.parametrize(
     ("x", "y", "field"),
     [

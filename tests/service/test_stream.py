@@ -93,7 +93,8 @@ def test_a_short_gap_keeps_the_window(client, predictor):
         assert [p["track_id"] for p in answer["predictions"]] == ["a", "b"]
         # b's positions are linear in k, so interpolating over the gap restores the true window
         want = predictor.predict(*window("b", 53))
-        np.testing.assert_allclose(answer["predictions"][1]["modes"][0]["y"], want.mode_y[0, want.best[0]], atol=ROUNDING_M)
+        best_y = answer["predictions"][1]["modes"][0]["y"]
+        np.testing.assert_allclose(best_y, want.mode_y[0, want.best[0]], atol=ROUNDING_M)
 
 
 def test_a_frame_not_later_than_the_last_is_an_error_and_the_connection_stays(client):
