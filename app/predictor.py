@@ -18,9 +18,6 @@ import onnxruntime as ort
 from app.core import contract, features, kinematics, road
 from app.core.manifest import load_manifest
 
-KEEP = contract.INTENTIONS.index("keep")
-assert KEEP == 0, "the trajectory batch and its deduplication put keep's rows first"
-
 
 @dataclass(frozen=True)
 class Predictions:
@@ -84,7 +81,7 @@ class PredictionPipeline:
         per_intention = features.features_per_target(tracks, markings, centres)  # (3, N, T, F)
         # The intention network's input takes x_dev from the current lane's centre
         # (features.intention_features), which is keep's target: the same tensor.
-        probabilities = self._intention_fn(per_intention[KEEP]).astype(np.float64)
+        probabilities = self._intention_fn(per_intention[contract.KEEP]).astype(np.float64)
         outputs = self._trajectories(per_intention, centres)
 
         a_y, x_dev = outputs[..., 0], outputs[..., 1]

@@ -17,12 +17,17 @@ from pydantic_core import to_json
 from app.core.contract import INTENTIONS
 from app.predictor import Predictions
 
-POSITION_DECIMALS = 3
-"""Positions (m) and times (s) in answers are rounded to this many decimals: a millimetre, far
-below the model's error (decimetres at 1 s). Full float64 digits made a 200-track stream answer
+ANSWER_DECIMALS = 3
+"""Positions (m) and times (s) in answers are rounded to this many decimals (a millimetre, far
+below the model's error: decimetres at 1 s). Full float64 digits made a 200-track stream answer
 1.6 MB; rounded it is 0.7 MB, which a client parses in 9.5 ms rather than 21.5 ms (json.loads,
 measured here), and the times read 0.3 rather than 0.30000000000000004. Probabilities are not
 rounded."""
+
+
+def _rounded(values: np.ndarray) -> list:
+    """values rounded to ANSWER_DECIMALS, as nested lists; + 0.0 turns a rounded -0.0 into 0.0."""
+    return (values.round(ANSWER_DECIMALS) + 0.0).tolist()
 
 
 def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list[dict[str, Any]]:
@@ -33,9 +38,9 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
     # Most probable first; a stable sort keeps the contract's class order between equal ones.
     order = np.argsort(-predictions.probabilities, axis=1, kind="stable").tolist()
     probabilities = predictions.probabilities.tolist()
-    mode_x = predictions.mode_x.round(POSITION_DECIMALS).tolist()
-    mode_y = predictions.mode_y.round(POSITION_DECIMALS).tolist()
-    t = predictions.time_s.round(POSITION_DECIMALS).tolist()
+    mode_x = _rounded(predictions.mode_x)
+    mode_y = _rounded(predictions.mode_y)
+    t = _rounded(predictions.time_s)
     out = []
     for i, track_id in enumerate(track_ids):
         p, xs, ys = probabilities[i], mode_x[i], mode_y[i]

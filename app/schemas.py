@@ -146,8 +146,8 @@ class Mode(BaseModel):
 
     intention: IntentionName
     probability: float = Field(ge=0.0, le=1.0)
-    x: Horizon
-    y: Horizon
+    x: Horizon = Field(description="Lateral positions, m (to the millimetre).")
+    y: Horizon = Field(description="Longitudinal positions, m (to the millimetre).")
 
 
 class TrackPrediction(BaseModel):

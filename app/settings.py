@@ -60,11 +60,12 @@ class Settings(BaseSettings):
     workers: int = Field(default=2, ge=1, description="Inference worker threads.")
 
     # Micro-batching
-    # 16: per track, ONNX Runtime is as fast from 8 to 32 tracks a call (0.26 ms with the three
-    # modes) and slower at 64. Beside 8 and 32 (trajpred bench's scenarios, three alternations,
-    # medians): 32 clients 1,952 req/s (8: 1,906, 32: 1,904), 64-track requests 4,506 tracks/s
-    # (4,032 both), 15 MB less resident memory than 32. A 64-track request runs as four calls,
-    # two on each worker.
+    # 16: per track, ONNX Runtime is as fast from 8 to 32 tracks a call (0.25 ms with the three
+    # modes) and slower at 64, so smaller calls cost nothing and spread a burst over both workers.
+    # 8, 16 and 32 side by side (benchmark scenarios, three alternations each, medians; single runs
+    # spread by up to 15 %): 32 clients 1,906 / 1,952 / 1,904 req/s, 64-track requests 4,032 /
+    # 4,506 / 4,032 tracks/s; 16 used 15 MB less resident memory than 32. A 64-track request is
+    # split into four calls, which both workers share.
     max_batch_tracks: int = Field(default=16, ge=1, description="Most tracks in one inference call.")
     # 0 by default, as Triton's max queue delay: a lone request is not held back, and batches still
     # form under load from what queues up while the workers are busy. Measured here: a 1 ms wait

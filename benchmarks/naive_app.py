@@ -5,7 +5,9 @@ running the PyTorch modules eagerly, one track per call, no batching: FastAPI pa
 validates the body into pydantic models, a plain `def` route (FastAPI runs it in its thread
 pool) predicts each track in turn, and the response model validates and serialises the answer.
 The steps around the networks are app.predictor.PredictionPipeline's, and the stream windows
-app.stream.StreamState's, so its answers are the service's (up to PyTorch vs ONNX Runtime, 1e-4).
+app.stream.StreamState's, and it rounds them as app.render does (ANSWER_DECIMALS), so its answers
+are the service's (up to PyTorch vs ONNX Runtime, 1e-4, and the rounding that may tip a value a
+millimetre) and of the same size.
 
 Not a straw man: access logging is off (as in `trajpred serve`), inference runs under
 torch.inference_mode on one intra-op thread (as the service's ONNX Runtime sessions: on 2 shared
@@ -31,6 +33,7 @@ from app.core.contract import INTENTIONS
 from app.core.manifest import load_manifest
 from app.errors import ServiceError, from_validation_error
 from app.predictor import PredictionPipeline, Predictions
+from app.render import ANSWER_DECIMALS
 from app.schemas import PredictRequest, PredictResponse, StreamAnswer, StreamFrame
 from app.stream import StreamState
 
@@ -72,15 +75,15 @@ def track_prediction(track_id: str, p: Predictions) -> dict[str, Any]:
         {
             "intention": INTENTIONS[k],
             "probability": float(probabilities[k]),
-            "x": p.mode_x[0, k].tolist(),
-            "y": p.mode_y[0, k].tolist(),
+            "x": p.mode_x[0, k].round(ANSWER_DECIMALS).tolist(),
+            "y": p.mode_y[0, k].round(ANSWER_DECIMALS).tolist(),
         }
         for k in order
     ]
     return {
         "track_id": track_id,
         "intention": {name: float(probabilities[k]) for k, name in enumerate(INTENTIONS)},
-        "trajectory": {"t": p.time_s.tolist(), "x": modes[0]["x"], "y": modes[0]["y"]},
+        "trajectory": {"t": p.time_s.round(ANSWER_DECIMALS).tolist(), "x": modes[0]["x"], "y": modes[0]["y"]},
         "modes": modes,
     }
 
@@ -91,7 +94,7 @@ def create_naive_app(model_dir: Path) -> FastAPI:
     app = FastAPI(title="trajpred naive baseline")
 
     def predict_one(track_id: str, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None) -> dict[str, Any]:
-        """x, y: (1, HISTORY_STEPS) m, one track: one call of each network (three rows for modes)."""
+        """x, y: (1, HISTORY_STEPS) m, one track: one call of each network (a row per distinct mode)."""
         return track_prediction(track_id, pipeline.predict(x, y, markings))
 
     @app.get("/readyz")

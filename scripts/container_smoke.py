@@ -262,7 +262,8 @@ def exercise_api(url: str) -> dict:
                 for streamed, posted in zip(answer["predictions"], rest["predictions"], strict=True):
                     pairs = zip(streamed["trajectory"]["y"], posted["trajectory"]["y"], strict=True)
                     gap = max(abs(a - b) for a, b in pairs)
-                    check(gap < 1e-6, f"stream and REST differ by {gap} m for {streamed['track_id']}")
+                    # answers are rounded to the millimetre, and float noise may tip one value a step
+                    check(gap < 1e-3 + 1e-6, f"stream and REST differ by {gap} m for {streamed['track_id']}")
             predicting += 1
     return {"model": rest["model"], "stream_frames": STREAM_FRAMES, "predicting_frames": predicting}
 

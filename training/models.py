@@ -11,9 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from app.core.contract import FEATURE_NAMES, HORIZON_STEPS, INTENTIONS, N_FEATURES, TRAJECTORY_OUTPUTS
-
-X_DEV = FEATURE_NAMES.index("x_dev")
+from app.core.contract import HORIZON_STEPS, INTENTIONS, N_FEATURES, TRAJECTORY_OUTPUTS, X_DEV
 
 
 class _Normaliser(nn.Module):

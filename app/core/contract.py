@@ -35,6 +35,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "a_y",  # m/s^2, longitudinal acceleration
 )
 N_FEATURES = len(FEATURE_NAMES)
+X_DEV = FEATURE_NAMES.index("x_dev")
+"""Index of the one feature that depends on the target lane."""
 
 TRAJECTORY_OUTPUTS: tuple[str, ...] = ("a_y", "x_dev")
 """Per future step the trajectory network predicts a_y (m/s^2) and x_dev (m), in this order."""

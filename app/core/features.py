@@ -18,11 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import road
-from app.core.contract import DT_S, FEATURE_NAMES, N_FEATURES
+from app.core.contract import DT_S, KEEP, N_FEATURES, X_DEV
 from app.core.smoothing import derivative_matrices
-
-X_DEV = FEATURE_NAMES.index("x_dev")
-"""Index of the one feature that depends on the target lane."""
 
 
 class FeatureInputError(ValueError):
@@ -112,5 +109,5 @@ def intention_features(tracks: SmoothedTracks, markings: np.ndarray) -> np.ndarr
     The intention is not known yet when the intention network runs, so its x_dev uses the keep
     target (the lane of the last observed step).
     """
-    centre = road.lane_centres(markings)[current_lane_of(tracks, markings)]
+    centre = road.target_centre(current_lane_of(tracks, markings), np.asarray(KEEP), markings)
     return assemble_features(tracks, markings, centre)

@@ -30,7 +30,10 @@ def longitudinal_integration(horizon: int, dt: float) -> tuple[np.ndarray, np.nd
 
 
 def integrate_longitudinal(y0: np.ndarray, v0: np.ndarray, a_y: np.ndarray, dt: float) -> np.ndarray:
-    """Future longitudinal positions (N, H) m from y0 (N,) m, v0 (N,) m/s and a_y (N, H) m/s^2."""
+    """Future longitudinal positions (N, H) m from y0 (N,) m, v0 (N,) m/s and a_y (N, H) m/s^2.
+
+    a_y may have leading axes of its own, e.g. (K, N, H) for K modes: y0 and v0 broadcast.
+    """
     time_s, K = longitudinal_integration(a_y.shape[-1], dt)
     return y0[..., None] + v0[..., None] * time_s + a_y @ K.T
 

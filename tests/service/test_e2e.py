@@ -14,13 +14,13 @@ import pytest
 from websockets.sync.client import connect
 
 from app.core.contract import INTENTIONS
-from app.render import POSITION_DECIMALS
+from app.render import ANSWER_DECIMALS
 from benchmarks.server import ServerProcess, free_port, service_command
 
 pytestmark = pytest.mark.slow
 
 # REST answer vs the offline PyTorch model, m: float32 differences plus the answer's rounding
-PARITY_M = 1e-4 + 0.5 * 10.0**-POSITION_DECIMALS
+PARITY_M = 1e-4 + 0.5 * 10.0**-ANSWER_DECIMALS
 
 
 class Server(ServerProcess):
@@ -110,7 +110,7 @@ def test_stream_over_a_real_websocket_matches_rest(server):
     for streamed, posted in zip(answer["predictions"], rest, strict=True):
         # within one millimetre step: float noise may tip a rounded value either way
         np.testing.assert_allclose(
-            streamed["trajectory"]["y"], posted["trajectory"]["y"], atol=10.0**-POSITION_DECIMALS + 1e-9
+            streamed["trajectory"]["y"], posted["trajectory"]["y"], atol=10.0**-ANSWER_DECIMALS + 1e-6
         )
 
 

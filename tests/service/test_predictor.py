@@ -1,8 +1,10 @@
 """PredictionPipeline around stand-in networks: which rows reach the trajectory network."""
 
 import numpy as np
+import pytest
 
-from app.core import contract, features, road
+from app.core import contract, features, kinematics, road
+from app.core.contract import KEEP, LEFT, RIGHT
 from app.predictor import PredictionPipeline
 
 MARKINGS = np.array([0.0, 3.66, 7.32, 10.98])  # three lanes; centres 1.83, 5.49, 9.15 m
@@ -30,11 +32,11 @@ class _RowWiseTrajectoryNet:
         return np.stack([summary + steps, summary - steps], axis=-1).astype(np.float32)
 
 
-def _pipeline(net):
+def _pipeline(net, markings=MARKINGS):
     def uniform_intention(f):
         return np.full((len(f), len(contract.INTENTIONS)), 1.0 / len(contract.INTENTIONS), np.float32)
 
-    return PredictionPipeline(uniform_intention, net, MARKINGS)
+    return PredictionPipeline(uniform_intention, net, markings)
 
 
 def test_a_change_off_the_road_is_not_run_through_the_trajectory_network():
@@ -45,28 +47,55 @@ def test_a_change_off_the_road_is_not_run_through_the_trajectory_network():
     assert net.batch_sizes == [3 + 2 + 2]
 
 
+def _every_row_through_the_network(net, x, y, markings):
+    """The reference: (3, N, H, 2) outputs of all 3 N (intention, track) rows, none skipped."""
+    tracks = features.smooth_tracks(x, y)
+    lane = features.current_lane_of(tracks, markings)
+    centres = road.target_centre(lane[None, :], np.arange(len(contract.INTENTIONS))[:, None], markings)
+    batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
+    return net(batch).astype(np.float64).reshape(len(centres), len(x), H, 2), tracks
+
+
+@pytest.mark.parametrize(
+    ("markings", "lateral_positions"),
+    [
+        (MARKINGS, [1.83, 5.49, 9.15, 1.5, 9.9]),  # both edge lanes, the middle one, mixed order
+        (np.array([0.0, 3.66]), [1.2, 1.83, 2.5]),  # one lane: both changes are clamped
+    ],
+)
+def test_the_answers_are_those_of_every_row_through_the_network(markings, lateral_positions):
+    x, y = _histories(lateral_positions)
+    net = _RowWiseTrajectoryNet()
+    predictions = _pipeline(net, markings).predict(x, y)
+    want, tracks = _every_row_through_the_network(_RowWiseTrajectoryNet(), x, y, markings)
+    want_y = kinematics.integrate_longitudinal(tracks.y[:, -1], tracks.v_y[:, -1], want[..., 0], contract.DT_S)
+    np.testing.assert_array_equal(predictions.mode_y, want_y.transpose(1, 0, 2))
+    if len(markings) == 2:
+        assert net.batch_sizes == [len(x)]  # keep only
+
+
 def test_an_edge_lane_vehicle_gets_the_keep_trajectory_for_the_change_off_the_road():
     x, y = _histories([1.83, 5.49, 9.15])
     predictions = _pipeline(_RowWiseTrajectoryNet()).predict(x, y)
-    keep, left, right = (contract.INTENTIONS.index(k) for k in ("keep", "left", "right"))
 
     # The premise: clamped to the current lane, the off-road change has keep's very features.
     tracks = features.smooth_tracks(x[:1], y[:1])
     lane = features.current_lane_of(tracks, MARKINGS)
-    keep_centre = road.target_centre(lane, np.array([keep]), MARKINGS)
-    left_centre = road.target_centre(lane, np.array([left]), MARKINGS)
+    keep_centre = road.target_centre(lane, np.array([KEEP]), MARKINGS)
+    left_centre = road.target_centre(lane, np.array([LEFT]), MARKINGS)
     np.testing.assert_array_equal(
         features.assemble_features(tracks, MARKINGS, keep_centre),
         features.assemble_features(tracks, MARKINGS, left_centre),
     )
 
     for modes in (predictions.mode_x, predictions.mode_y):
-        np.testing.assert_array_equal(modes[0, left], modes[0, keep])  # leftmost lane
-        np.testing.assert_array_equal(modes[2, right], modes[2, keep])  # rightmost lane
-    # Where both neighbours exist, every mode is the network's own answer for it.
-    assert not np.array_equal(predictions.mode_x[1, left], predictions.mode_x[1, keep])
-    assert not np.array_equal(predictions.mode_x[1, right], predictions.mode_x[1, keep])
-    assert not np.array_equal(predictions.mode_y[1, left], predictions.mode_y[1, right])
+        np.testing.assert_array_equal(modes[0, LEFT], modes[0, KEEP])  # leftmost lane
+        np.testing.assert_array_equal(modes[2, RIGHT], modes[2, KEEP])  # rightmost lane
+    # Where both neighbours exist, every mode is the network's own answer for it (mode_y depends
+    # on the network's output only, mode_x also on the target centre).
+    assert not np.array_equal(predictions.mode_y[1, LEFT], predictions.mode_y[1, KEEP])
+    assert not np.array_equal(predictions.mode_y[1, RIGHT], predictions.mode_y[1, KEEP])
+    assert not np.array_equal(predictions.mode_y[1, LEFT], predictions.mode_y[1, RIGHT])
 
 
 def test_with_no_vehicle_in_an_edge_lane_the_batch_is_three_per_track():

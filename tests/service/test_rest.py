@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS
-from app.render import POSITION_DECIMALS
+from app.render import ANSWER_DECIMALS
 from app.schemas import PredictResponse
 
-ROUNDING_M = 0.5 * 10.0**-POSITION_DECIMALS + 1e-9  # answers give positions to the millimetre
+# Answers give positions to the millimetre; 1e-6 m more for float noise between batch compositions.
+ROUNDING_M = 0.5 * 10.0**-ANSWER_DECIMALS + 1e-6
 
 SENTINEL = 1234.5  # a value placed in a body and then replaced by raw JSON text JSON cannot carry
 
@@ -32,11 +33,11 @@ def test_positions_and_times_are_given_to_the_millimetre(client, make_history):
     r = client.post("/v1/predict", json=body_of({"track_id": "831", **make_history(lane=2, drift_mps=0.3)}))
     assert r.status_code == 200, r.text
     (p,) = r.json()["predictions"]
-    assert p["trajectory"]["t"] == [round(DT_S * (k + 1), POSITION_DECIMALS) for k in range(HORIZON_STEPS)]
+    assert p["trajectory"]["t"] == [round(DT_S * (k + 1), ANSWER_DECIMALS) for k in range(HORIZON_STEPS)]
     values = p["trajectory"]["x"] + p["trajectory"]["y"] + [v for m in p["modes"] for v in m["x"] + m["y"]]
-    assert values == [round(v, POSITION_DECIMALS) for v in values]
+    assert values == [round(v, ANSWER_DECIMALS) for v in values]
     # Probabilities are not rounded.
-    assert any(v != round(v, POSITION_DECIMALS) for v in p["intention"].values())
+    assert any(v != round(v, ANSWER_DECIMALS) for v in p["intention"].values())
 
 
 def test_predictions_come_in_request_order_with_the_documented_shape(client, make_history):
@@ -101,7 +102,7 @@ def test_concurrent_requests_each_get_their_own_answers(make_client, make_histor
     for a, b in zip(alone, together, strict=True):
         assert a[0]["track_id"] == b[0]["track_id"]
         # one rounding step: float noise between batch compositions may tip a value over a half mm
-        np.testing.assert_allclose(a[0]["trajectory"]["y"], b[0]["trajectory"]["y"], atol=2 * ROUNDING_M)
+        np.testing.assert_allclose(a[0]["trajectory"]["y"], b[0]["trajectory"]["y"], atol=10.0**-ANSWER_DECIMALS + 1e-6)
 
 
 def _set(path: tuple, value):

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from app.core.contract import DT_S, HISTORY_STEPS
-from app.render import POSITION_DECIMALS
+from app.render import ANSWER_DECIMALS
 from app.schemas import StreamAnswer
 
-ROUNDING_M = 0.5 * 10.0**-POSITION_DECIMALS + 1e-9  # answers give positions to the millimetre
+# Answers give positions to the millimetre; 1e-6 m more for float noise between batch compositions.
+ROUNDING_M = 0.5 * 10.0**-ANSWER_DECIMALS + 1e-6
 
 LANE_M = 3.6576
 T0 = 100.0
