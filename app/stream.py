@@ -139,13 +139,17 @@ class StreamState:
         windows_y: list[np.ndarray] = []
         warming_up: list[str] = []
         rejected: list[ServiceError] = []
+        # One vectorised check for the whole frame; check_on_road only words the reason.
+        xs = np.fromiter((sample.x for sample in frame.tracks), np.float64, len(frame.tracks))
+        outside = road.off_road(xs, markings).tolist()
         for i, sample in enumerate(frame.tracks):
             tid = sample.track_id
-            try:
-                road.check_on_road(np.asarray(sample.x), markings)
-            except road.RoadGeometryError as exc:
-                rejected.append(InvalidInput(f"tracks[{i}].x: {exc}", field=f"tracks[{i}].x", track_id=tid))
-                continue
+            if outside[i]:
+                try:
+                    road.check_on_road(np.asarray(sample.x), markings)
+                except road.RoadGeometryError as exc:
+                    rejected.append(InvalidInput(f"tracks[{i}].x: {exc}", field=f"tracks[{i}].x", track_id=tid))
+                    continue
             track = self._tracks.get(tid)
             if track is None:
                 if len(self._tracks) >= self.max_tracks:
@@ -163,8 +167,11 @@ class StreamState:
             if track.last_seen - track.t[0] >= window_s - 0.5 * self.dt_s:
                 ready.append(tid)
                 times = frame.t + self._offsets
-                windows_x.append(np.interp(times, track.t, track.x))
-                windows_y.append(np.interp(times, track.t, track.y))
+                # Arrays first: np.interp converts a deque itself, four times slower.
+                n = len(track.t)
+                sample_t = np.fromiter(track.t, np.float64, n)
+                windows_x.append(np.interp(times, sample_t, np.fromiter(track.x, np.float64, n)))
+                windows_y.append(np.interp(times, sample_t, np.fromiter(track.y, np.float64, n)))
             else:
                 warming_up.append(tid)
 

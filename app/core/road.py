@@ -44,10 +44,15 @@ def lane_centres(markings: np.ndarray) -> np.ndarray:
     return 0.5 * (markings[:-1] + markings[1:])
 
 
+def off_road(x: np.ndarray, markings: np.ndarray) -> np.ndarray:
+    """Boolean mask, shape of x: lateral positions x (m) more than OFF_ROAD_MARGIN_M outside the
+    outer markings."""
+    return (x < markings[0] - OFF_ROAD_MARGIN_M) | (x > markings[-1] + OFF_ROAD_MARGIN_M)
+
+
 def check_on_road(x: np.ndarray, markings: np.ndarray, field: str = "x") -> None:
     """Raises RoadGeometryError if any lateral position x (any shape, m) is off the road."""
-    low, high = markings[0] - OFF_ROAD_MARGIN_M, markings[-1] + OFF_ROAD_MARGIN_M
-    outside = (x < low) | (x > high)
+    outside = off_road(x, markings)
     if np.any(outside):
         worst = float(np.asarray(x)[outside].flat[0])
         raise RoadGeometryError(

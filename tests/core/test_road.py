@@ -45,3 +45,10 @@ def test_track_outside_the_road_is_named():
     with pytest.raises(road.RoadGeometryError, match="outside the road") as info:
         road.check_on_road(np.array([5.0, 13.0]), MARKINGS, field="tracks[2].x")
     assert info.value.field == "tracks[2].x"
+
+
+def test_off_road_marks_each_position_beyond_the_margin():
+    left, right, margin = MARKINGS[0], MARKINGS[-1], road.OFF_ROAD_MARGIN_M
+    x = np.array([left - margin - 0.1, left - margin + 0.1, 5.0, right + margin - 0.1, right + margin + 0.1])
+    assert road.off_road(x, MARKINGS).tolist() == [True, False, False, False, True]
+    assert road.off_road(np.float64(right + margin + 0.5), MARKINGS)
