@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     server = uvicorn.Server(config)
     # The objects made so far (modules, the app) live as long as the process. Frozen, the
     # collector no longer walks them: full collections under load took 22-39 ms here, holding
-    # the GIL and so every request and stream, and 0.4-0.6 ms frozen.
+    # the GIL and so every request and stream, and 0.9-2.0 ms frozen (32 clients, GC callback).
     gc.collect()
     gc.freeze()
     # uvicorn shuts down gracefully on SIGTERM / SIGINT, then re-raises the signal under the handler

@@ -146,10 +146,10 @@ class StreamState:
             tid = sample.track_id
             if outside[i]:
                 try:
-                    road.check_on_road(np.asarray(sample.x), markings)
+                    road.check_on_road(np.asarray(sample.x), markings)  # raises, naming the position
                 except road.RoadGeometryError as exc:
                     rejected.append(InvalidInput(f"tracks[{i}].x: {exc}", field=f"tracks[{i}].x", track_id=tid))
-                    continue
+                continue
             track = self._tracks.get(tid)
             if track is None:
                 if len(self._tracks) >= self.max_tracks:

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, X_DEV
 from app.core.kinematics import longitudinal_integration
 from training.models import IntentionNet, TrajectoryNet
 from training.prepare import NetworkInputs
@@ -192,7 +192,7 @@ def train_trajectory(
     )
     features_train, x_dev_train = pick(train)
     mean, std = feature_statistics(features_train)
-    last_x_dev = features_train[:, -1, 3].astype(np.float64)
+    last_x_dev = features_train[:, -1, X_DEV].astype(np.float64)
     x_scale = float(np.std(x_dev_train[:, -1] - last_x_dev))
     torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
     model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]))
