@@ -74,7 +74,7 @@ COPY --from=builder /opt/trajpred /opt/trajpred
 # Every setting is a TRAJPRED_* variable, as for `trajpred serve` (README, "Container").
 # Threads: the defaults must suit a 2-CPU container, and neither ONNX Runtime nor OpenBLAS may size
 # its pool from the host's core count, which a CPU limit does not change: one intra-op thread per
-# session and two inference workers use both CPUs (shared/docs/anchors.md); numpy's own work here is
+# session and two inference workers use both CPUs (docs/PERFORMANCE.md, "Where the time goes"); numpy's own work here is
 # element-wise, so OpenBLAS gets one thread. For more CPUs raise TRAJPRED_WORKERS.
 # The pinned ONNX Runtime (1.32) uploads usage telemetry from Linux too and writes a device id
 # under $HOME; a serving container should do neither (its root filesystem is read-only): opted out.

@@ -185,14 +185,13 @@ class Batcher:
             raise ValueError("submit needs at least one track")
         groups = _group_by_road(markings, n)
         if alone and self.may_run_inline(n) and len(groups) == 1 and self._idle():
-            (road_markings, _), = groups.values()
+            ((road_markings, _),) = groups.values()
             return self._run_inline(x, y, road_markings, finish)
         loop = asyncio.get_running_loop()
         job = _Job(x=x, y=y, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
         now = time.monotonic()
         pieces = [
-            _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now)
-            for key, (m, rows) in groups.items()
+            _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now) for key, (m, rows) in groups.items()
         ]
         with self._cond:
             if self._closed:

@@ -70,6 +70,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         )
 
 
+def _problems(exc) -> str:
+    """A settings ValidationError in one line: each bad setting, where it is set, and why."""
+    problems = []
+    for error in exc.errors():
+        name = ".".join(str(part) for part in error["loc"])
+        where = f"{name} (--{name.replace('_', '-')} or TRAJPRED_{name.upper()}): " if name else ""
+        problems.append(f"{where}{error['msg']}, got {error['input']!r}" if name else error["msg"])
+    return "; ".join(problems)
+
+
 def run(args: argparse.Namespace) -> int:
     """Starts the service and blocks until it is stopped (SIGINT / SIGTERM); returns the exit code."""
     import uvicorn
@@ -81,9 +91,8 @@ def run(args: argparse.Namespace) -> int:
     given = {name: getattr(args, name) for name, _, _ in OPTIONS if getattr(args, name, None) is not None}
     try:
         settings = Settings(**given)
-    except ValidationError as exc:
-        print(f"trajpred serve: invalid settings:\n{exc}")
-        return 2
+    except ValidationError as exc:  # reported by app/cli.py's main, in one line on stderr
+        raise SystemExit(f"invalid settings: {_problems(exc)}") from exc
 
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = uvicorn.Config(

@@ -37,8 +37,8 @@ class Predictions:
 def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort.SessionOptions:
     """Thread counts set explicitly: ORT's default follows the host's cores, not a container's.
 
-    Spinning is off: with spare threads spinning, single-track calls showed p99 spikes of several
-    ms on these 2-core machines (shared/docs/anchors.md).
+    Spinning is off: with two intra-op threads spinning, single-track calls showed p99 spikes of
+    several ms on the 2-core machines this runs on; one thread, or spinning off, avoided them.
     """
     # A prediction service sends nothing anywhere: ORT's usage telemetry is off, on any host.
     ort.disable_telemetry_events()

@@ -1,6 +1,7 @@
 """Predictions as the API's JSON, built straight from numpy.
 
-The HTTP/JSON path, not the model, is the cost to beat (shared/docs/anchors.md): arrays are
+The HTTP/JSON path, not the model, is the cost to beat (a minimal FastAPI route took about 2.2 ms
+per one-track request here, its networks 0.3 ms; docs/PERFORMANCE.md): arrays are
 turned into Python lists once per call with .tolist() and serialised by pydantic-core's Rust
 encoder (as fast as orjson here, and already a dependency), instead of building one pydantic
 model per track. The shapes are those of app/schemas.py (TrackPrediction); a test checks it.

@@ -23,7 +23,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic.json_schema import models_json_schema
 from pydantic_core import to_json
 from starlette.exceptions import HTTPException
-from starlette.requests import HTTPConnection
+from starlette.requests import ClientDisconnect, HTTPConnection
 from starlette.routing import Match, Route
 from starlette.types import Scope
 
@@ -194,22 +194,62 @@ async def get_ready_runtime(runtime: RuntimeDep) -> Runtime:
 ReadyRuntimeDep = Annotated[Runtime, Depends(get_ready_runtime)]
 
 
+# A refused body is still read, and dropped, before the 413 goes out: a client that writes its
+# whole body before it reads (Python's urllib, which also asks for the connection to be closed
+# after the answer) would otherwise find the connection reset, since closing a socket with unread
+# data in it makes the kernel send a reset, which discards the 413 the client has not read yet.
+DRAIN_MAX_BYTES = 64 * 1024 * 1024
+"""Largest refused body drained, in all: 16 times the default limit, room for a mistaken upload of
+a large file. Dropping it piece by piece costs no memory and well under a second on loopback (22 MB:
+30 ms). A larger declared body is refused at once; a client that cannot read early loses that
+answer."""
+
+DRAIN_MAX_S = 5.0
+"""Longest a refused body is drained, s: how long a slow or stalled sender may hold a request in
+flight (and one of max_in_flight_requests) for nothing."""
+
+
+def _may_drain(request: Request) -> bool:
+    """False while the client waits for `100 Continue` before it sends the body: reading would
+    invite the body, and the 413 alone tells the client not to send it."""
+    return request.headers.get("expect", "").lower() != "100-continue"
+
+
+async def _drain(chunks: AsyncIterator[bytes], size: int) -> None:
+    """Reads and drops the rest of a refused body, size bytes of which are read already, up to
+    DRAIN_MAX_BYTES of it in all and for at most DRAIN_MAX_S."""
+    try:
+        async with asyncio.timeout(DRAIN_MAX_S):
+            async for chunk in chunks:
+                size += len(chunk)
+                if size > DRAIN_MAX_BYTES:
+                    return
+    except (TimeoutError, ClientDisconnect):
+        return
+
+
 async def read_body(request: Request, limit_bytes: int) -> bytes:
     """The request body, refused with 413 before parsing once it is over limit_bytes.
 
     The declared Content-Length is checked before reading anything; a chunked body is counted
-    as it arrives, so an undeclared large body is cut off too.
+    as it arrives, so an undeclared large body is cut off too. The rest of a refused body is
+    drained before the answer (see DRAIN_MAX_BYTES, _may_drain).
     """
+    chunks = request.stream()
     declared = request.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > limit_bytes:
+        if int(declared) <= DRAIN_MAX_BYTES and _may_drain(request):
+            await _drain(chunks, 0)
         raise PayloadTooLarge(f"body of {declared} bytes, at most {limit_bytes} (max_body_bytes)")
-    chunks, size = [], 0
-    async for chunk in request.stream():
+    parts, size = [], 0
+    async for chunk in chunks:
         size += len(chunk)
         if size > limit_bytes:
+            if _may_drain(request):
+                await _drain(chunks, size)
             raise PayloadTooLarge(f"body over {limit_bytes} bytes (max_body_bytes)")
-        chunks.append(chunk)
-    return b"".join(chunks)
+        parts.append(chunk)
+    return b"".join(parts)
 
 
 # Routes --------------------------------------------------------------------------------------

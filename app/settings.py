@@ -54,7 +54,9 @@ class Settings(BaseSettings):
     )
 
     # ONNX Runtime and inference threads: one intra-op thread per session and one session call per
-    # worker thread is what uses both cores of the 2-core target (shared/docs/anchors.md).
+    # worker thread is what uses both cores of the 2-core target: a second intra-op thread did not
+    # speed up ORT's LSTM kernel here, two sessions called at once run side by side at nearly full
+    # speed (docs/PERFORMANCE.md, "Where the time goes").
     intra_op_threads: int = Field(default=1, ge=1, description="ONNX Runtime intra-op threads per call.")
     inter_op_threads: int = Field(default=1, ge=1, description="ONNX Runtime inter-op threads.")
     workers: int = Field(default=2, ge=1, description="Inference worker threads.")

@@ -3,7 +3,8 @@
 Each server is started alone (taskset -c 0,1), driven over loopback by the load generator in
 processes of its own (benchmarks/load.py), through every scenario; then its peak RSS is read and
 it is stopped. The table puts both side by side with service / baseline ratios, checks the goals
-of issue 5, and is written to benchmarks/RESULTS.md with the command and the machine at its top.
+set for the service (`goals` below), and is written to benchmarks/RESULTS.md with the command and
+the machine at its top.
 A benchmark, not a test: nothing here fails on a time.
 
     trajpred bench                        # shipped model, 10 s per scenario: about 4 minutes
@@ -372,7 +373,8 @@ def _cell(run: ServerRun, row: Row) -> str:
 
 
 def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | None, str]]:
-    """(goal, met (None: not measured), measured value) for every goal of issue 5."""
+    """(goal, met (None: not measured), measured value) for every goal set for the service: the
+    absolute ones, then per scenario 3 times the naive baseline's throughput at an equal or lower p99."""
 
     def v(scenario: str, key: str) -> Any:
         value = _value(service, scenario, key)
@@ -492,7 +494,7 @@ def render_report(
         "Ratios above 1 are better for throughputs, below 1 for latencies. Latencies are the client's: from "
         "sending the request (or frame) to having read its whole answer.",
         "",
-        "## Goals (issue 5)",
+        "## Goals",
         "",
         "| goal | | measured |",
         "|---|---|---|",

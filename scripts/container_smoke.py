@@ -9,7 +9,7 @@ filesystem and no capabilities. Checked: /healthz and /readyz, a POST /v1/predic
 /v1/stream session that warms up and then predicts (and agrees with REST), the server is PID 1 and
 not root, the image holds neither torch, SUMO nor a compiler, the image's HEALTHCHECK passes, and
 SIGTERM with a stream open ends in exit code 0 within STOP_LIMIT_S. Printed: build time, image
-size, size added to the base image, time to ready, stop time, each against the issue's goal.
+size, size added to the base image, time to ready, stop time, each against its goal (*_GOAL_* below).
 
 Until a model is shipped in model_store/dual_lstm/ (or with --stand-in-model), the image is built
 from a temporary copy of the build context holding an untrained stand-in model (needs torch: the
@@ -53,7 +53,7 @@ CONTAINER_PORT = 8000
 LANE_WIDTH_M = 3.6576  # I-80's 12 ft lanes, as the stand-in model's road
 STREAM_FRAMES = 55  # HISTORY_STEPS frames to warm up, then a few predicting ones
 
-# The issue's goals, reported; only the size is a hard check, the times depend on the machine's load.
+# The goals set for the image, reported; only the size is a hard check, the times depend on the machine's load.
 BUILD_GOAL_S = 300.0
 READY_GOAL_S = 5.0
 ADDED_GOAL_MB = 250.0
@@ -323,7 +323,7 @@ def smoke(engine: Engine, tag: str, no_cache: bool, force_stand_in: bool) -> Non
         started = time.monotonic()
         engine.run(
             "run", "-d", "--name", name, "--cpus", "2", "-p", f"127.0.0.1:{port}:{CONTAINER_PORT}",
-            # issue 7: a read-only root and no tmpfs of ours (the service writes nothing; podman adds
+            # Hardened: a read-only root and no tmpfs of ours (the service writes nothing; podman adds
             # one on /tmp by itself, docker does not), no capabilities, no privilege gain
             "--read-only", "--cap-drop", "ALL", "--security-opt", "no-new-privileges", tag,
         )  # fmt: skip

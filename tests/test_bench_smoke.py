@@ -58,6 +58,6 @@ def test_quick_bench_has_every_row_for_both_servers(client, untrained_model_dir,
     rss = results[("server process", "peak RSS (MB)")]
     assert all(re.match(r"^[\d,]+(\.\d+)?$", c) for c in rss[:2]), rss
 
-    judged = table_rows(report, "## Goals (issue 5)")
+    judged = table_rows(report, "## Goals")
     assert len(judged) == 8 + len(SCENARIOS)  # the absolute goals, then 3x the baseline per scenario
     assert all(verdict in ("met", "**missed**", "not measured") for _, verdict in judged), judged

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from training.data.sources import DATA_HELP
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, help="model directory (with manifest.json)")
-    parser.add_argument("--data", nargs="+", required=True, help="NGSIM-format files")
+    parser.add_argument(
+        "--data",
+        nargs="+",
+        required=True,
+        help=DATA_HELP,
+    )
     parser.add_argument("--out", required=True, help="directory for metrics.json, report.md and the plots")
     parser.add_argument(
         "--split",
@@ -17,9 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="test: the vehicles the model's training held out (same files, same seed); all: every vehicle "
         "(for files the model never saw)",
     )
-    parser.add_argument(
-        "--road", default=None, help="road of every file: i80 or us101 (default: from each file name)"
-    )
+    parser.add_argument("--road", default=None, help="road of every file: i80 or us101 (default: from each file name)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,6 +35,6 @@ def run(args: argparse.Namespace) -> int:
         out_dir=args.out,
         split=args.split,
         road=args.road,
-        command="trajpred evaluate " + " ".join(sys.argv[2:]),
+        command=args.command_line,
     )
     return 0

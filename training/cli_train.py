@@ -4,21 +4,29 @@ evaluation on the held-out vehicles, all into one model directory."""
 from __future__ import annotations
 
 import argparse
-import sys
 
-DEFAULT_OUT = "model_store/dual_lstm/3"
+from training.data.sources import DATA_HELP
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--data", nargs="+", required=True, help="NGSIM-format files (real or from `trajpred synth`)"
+        "--data",
+        nargs="+",
+        required=True,
+        help=DATA_HELP,
     )
     parser.add_argument(
-        "--out", default=DEFAULT_OUT, help=f"model directory <store>/<name>/<version> (default {DEFAULT_OUT})"
+        "--out",
+        default=None,
+        help="model directory <store>/<name>/<version> (default: the next free version of model_store/dual_lstm)",
     )
+    parser.add_argument("--force", action="store_true", help="replace --out if it exists")
     parser.add_argument(
-        "--road", default=None, help="road of every file: i80 or us101 (default: from each file name)"
+        "--allow-dirty",
+        action="store_true",
+        help="train into the project's model_store from a tree with uncommitted changes (listed in the manifest)",
     )
+    parser.add_argument("--road", default=None, help="road of every file: i80 or us101 (default: from each file name)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the split and of training")
     parser.add_argument("--max-epochs", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=None)
@@ -39,24 +47,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from training.model_dir import choose_out_dir, code_revision
     from training.pipeline import train_and_export
 
+    out_dir = choose_out_dir(args.out, args.force, args.allow_dirty, code_revision())
+
     overrides = {
-        key: getattr(args, key)
-        for key in ("max_epochs", "batch_size", "threads")
-        if getattr(args, key) is not None
+        key: getattr(args, key) for key in ("max_epochs", "batch_size", "threads") if getattr(args, key) is not None
     }
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(
         data=args.data,
-        out_dir=args.out,
+        out_dir=out_dir,
         road=args.road,
         seed=args.seed,
         anticipation_s=args.anticipation_s,
         train_overrides=overrides,
         evaluate=not args.no_evaluate,
         fixed_label_lead=args.fixed_label_lead,
-        command="trajpred train " + " ".join(sys.argv[2:]),
+        command=args.command_line,
     )
     return 0

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from training.data.labels import find_all_lane_changes
-from training.data.ngsim import read_ngsim
 from training.data.roads import road_named
+from training.data.sources import read_recordings
 from training.data.windows import (
     WindowConfig,
     WindowSet,
@@ -37,7 +37,7 @@ class Splits:
 
 def load_splits(paths: list[str], road: str | None, config: WindowConfig, seed: int) -> Splits:
     """Reads the files, finds lane changes, cuts windows and splits them by vehicle."""
-    recordings = [read_ngsim(p, road_named(road) if road else None) for p in paths]
+    recordings = read_recordings(paths, road_named(road) if road else None)
     events = find_all_lane_changes(recordings, config.labels)
     windows = build_windows(recordings, config, events)
     splits = split_by_vehicle(windows, SPLIT_FRACTIONS, seed)
@@ -45,37 +45,51 @@ def load_splits(paths: list[str], road: str | None, config: WindowConfig, seed: 
     return Splits(splits, event_windows, recordings, events)
 
 
-def describe_data(paths: list[str]) -> dict:
-    """What the files are, said plainly: simulated by `trajpred synth` or brought by the user.
+HIGHD_DESCRIPTION = (
+    "real highD recordings (German motorways filmed from a drone; ika, RWTH Aachen University; "
+    "licensed for non-commercial research only)"
+)
 
-    A file counts as simulated only if a synth_manifest.json beside it lists it.
+
+def describe_data(paths: list[str]) -> dict:
+    """What the files are, said plainly: simulated by `trajpred synth`, real highD recordings, or
+    brought by the user.
+
+    A file counts as simulated only if a synth_manifest.json beside it lists it; a highD recording
+    is one the highD reader recognises (training/data/sources.py).
     """
-    files, simulated = [], []
-    for p in paths:
+    from training.data.highd import is_highd
+    from training.data.sources import expand
+
+    files = []
+    for p in expand(paths):
         path = Path(p)
+        if is_highd(p):
+            files.append({"file": path.name, "kind": "highd"})
+            continue
         synth = path.parent / "synth_manifest.json"
         is_sim = False
         if synth.is_file():
             try:
                 info = json.loads(synth.read_text())
-                listed = {
-                    Path(f.get("file", f) if isinstance(f, dict) else f).name for f in info.get("files", [])
-                }
+                listed = {Path(f.get("file", f) if isinstance(f, dict) else f).name for f in info.get("files", [])}
                 is_sim = path.name in listed
             except (ValueError, AttributeError):
                 is_sim = False
-        files.append({"file": path.name, "simulated": is_sim})
-        simulated.append(is_sim)
-    if simulated and all(simulated):
-        kind = "simulated"
-        description = (
+        files.append({"file": path.name, "kind": "simulated" if is_sim else "user_supplied"})
+    kinds = {f["kind"] for f in files}
+    descriptions = {
+        "simulated": (
             "simulated data: the SUMO twin of I-80 made by `trajpred synth` (a SUMO simulation written "
             "in the NGSIM format), not real NGSIM recordings"
-        )
-    elif any(simulated):
-        kind = "mixed"
-        description = "a mix of SUMO-simulated files and user-supplied NGSIM-format files"
+        ),
+        "highd": HIGHD_DESCRIPTION,
+        "user_supplied": "user-supplied NGSIM-format files (origin not verified by trajpred)",
+    }
+    if len(kinds) == 1:
+        kind = kinds.pop()
+        description = descriptions[kind]
     else:
-        kind = "user_supplied"
-        description = "user-supplied NGSIM-format files (origin not verified by trajpred)"
+        kind = "mixed"
+        description = "a mix of " + "; ".join(descriptions[k] for k in sorted(kinds))
     return {"kind": kind, "description": description, "files": files}

@@ -30,9 +30,7 @@ def predict_windows(pipeline: PredictionPipeline, windows) -> Predictions:
         rows = np.flatnonzero(windows.road_index == road_index)
         for start in range(0, rows.size, CHUNK):
             idx = rows[start : start + CHUNK]
-            out = pipeline.predict(
-                windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float)
-            )
+            out = pipeline.predict(windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float))
             probabilities[idx], mode_x[idx], mode_y[idx] = out.probabilities, out.mode_x, out.mode_y
     return Predictions(probabilities, mode_x, mode_y, pipeline.time_s)
 
@@ -96,7 +94,8 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tupl
     whose event_id indexes into events (training.data.labels.LaneChangeEvent).
 
     Returns (metrics, artefacts): metrics as written to metrics.json (one key per method with
-    rmse_lon_m / rmse_lat_m / rmse_m at 1..5 s, then intention, anticipation, counts), and
+    rmse_lon_m / rmse_lat_m / rmse_m at 1..5 s, the same on lane_change_windows, change_detection
+    (binary: crosses within 3 s or not), then intention, anticipation, counts), and
     artefacts, the arrays the plots need.
     """
     predictor = Predictor(model_dir)
@@ -115,20 +114,37 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tupl
         ablated = predict_windows(ablation, test_windows)
         trajectories["no_intention"] = (ablated.mode_x[:, contract.KEEP], ablated.mode_y[:, contract.KEEP])
     methods = {name: metrics.rmse_per_horizon(px, py, *truth) for name, (px, py) in trajectories.items()}
+    # On all windows the 99 % that keep their lane hide what the intention does: the same methods
+    # on the windows whose 5 s future crosses a marking alone.
+    changing = metrics.crosses_within(test_windows.time_to_crossing_s, contract.HORIZON_STEPS * contract.DT_S)
+    lane_change_methods = (
+        {
+            name: metrics.rmse_per_horizon(px[changing], py[changing], truth[0][changing], truth[1][changing])
+            for name, (px, py) in trajectories.items()
+        }
+        if changing.any()
+        else {}
+    )
 
     event_predictions = predict_windows(predictor, event_windows)
     series = anticipation_series(event_predictions, event_windows, events)
     true, best, ttc = test_windows.intention, predictions.best, test_windows.time_to_crossing_s
+    # The binary score that published lane-change recognisers report: does the window's next
+    # CHANGE_WITHIN_S cross a marking, and does the model say anything but keep.
+    change_truth = metrics.crosses_within(ttc, metrics.CHANGE_WITHIN_S)
     result = {
         **methods,
+        "lane_change_windows": {"windows": int(changing.sum()), **lane_change_methods},
+        "change_detection": {
+            "within_s": metrics.CHANGE_WITHIN_S,
+            **metrics.change_detection_report(change_truth, best != contract.KEEP),
+        },
         "intention": {
             **metrics.classification_report(true, best),
             "recall_by_time_to_crossing": metrics.recall_by_time_to_crossing(true, best, ttc),
             "false_alarms": metrics.false_alarms(true, best, ttc),
         },
-        "anticipation": metrics.anticipation(
-            [(s["time_before_crossing_s"], s["probability"]) for s in series]
-        ),
+        "anticipation": metrics.anticipation([(s["time_before_crossing_s"], s["probability"]) for s in series]),
         "counts": {
             "windows": int(len(test_windows)),
             "windows_per_class": {

@@ -90,9 +90,7 @@ def write_model_dir(
             path = staging / file_name
             export_onnx(module, path, in_name, out_name)
             # Batch sizes other than the export's prove the batch axis really is dynamic.
-            worst = max(
-                parity_error(module, path, parity_inputs[:b], in_name) for b in (1, 3, len(parity_inputs))
-            )
+            worst = max(parity_error(module, path, parity_inputs[:b], in_name) for b in (1, 3, len(parity_inputs)))
             if not worst <= PARITY_ATOL:
                 raise ExportError(f"{role}: ONNX differs from PyTorch by {worst:.2e} (> {PARITY_ATOL:.0e})")
             parity[role] = worst

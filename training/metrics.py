@@ -43,9 +43,7 @@ def rmse_per_horizon(pred_x, pred_y, true_x, true_y) -> dict[str, list[float]]:
     """
     px = _positions("pred_x", pred_x)
     shape = px.shape
-    py, tx, ty = (
-        _positions(n, v, shape) for n, v in (("pred_y", pred_y), ("true_x", true_x), ("true_y", true_y))
-    )
+    py, tx, ty = (_positions(n, v, shape) for n, v in (("pred_y", pred_y), ("true_x", true_x), ("true_y", true_y)))
     if shape[0] == 0:
         raise ValueError("need at least one window to compute an RMSE")
     idx = list(HORIZON_INDEX)
@@ -115,6 +113,34 @@ def classification_report(true, pred, classes: Sequence[str] = INTENTIONS) -> di
         "per_class": per_class,
         "confusion_matrix": confusion.tolist(),
     }
+
+
+CHANGE_WITHIN_S = 3.0
+"""A window "changes lane" for the binary intention score when its future crosses a marking within
+this many seconds of its last observed step (the label lead of training/data/windows.py)."""
+
+
+def crosses_within(time_to_crossing_s, within_s: float) -> np.ndarray:
+    """(N,) bool: windows whose next marking crossing lies in (0, within_s] s after their end.
+
+    time_to_crossing_s: (N,) s as in WindowSet (NaN when no crossing lies in the future horizon;
+    down to -crossing_grace_s for windows that end just after one, whose future crosses nothing).
+    """
+    ttc = np.asarray(time_to_crossing_s, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(ttc) & (ttc > 0) & (ttc <= within_s)
+
+
+def change_detection_report(true_change, pred_change) -> dict:
+    """Lane change or not, as two classes: accuracy, macro-F1 and per class, as classification_report.
+
+    true_change, pred_change: (N,) bool, True for "changes lane" (e.g. crosses_within of the truth,
+    and a predicted intention other than keep). Direction errors count as hits here: what is
+    scored is whether the change is seen coming, the score published lane-change recognisers give.
+    """
+    t = np.asarray(true_change, dtype=bool).astype(np.int64)
+    p = np.asarray(pred_change, dtype=bool).astype(np.int64)
+    return classification_report(t, p, classes=("keep", "change"))
 
 
 RECALL_BINS_S: tuple[float, ...] = (-0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import shutil
-import subprocess
 import time
 from pathlib import Path
 
@@ -22,23 +21,13 @@ from training.data.windows import WindowConfig, WindowSet
 from training.datasets import SPLIT_FRACTIONS, describe_data, load_splits
 from training.evaluate import evaluate, write_metrics
 from training.export import update_manifest, write_model_dir
+from training.model_dir import code_revision
 from training.prepare import network_inputs
 from training.report import render, write_report
 from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
 
 REPORT_DIR = "report"
 TRAINING_LOG = "training_log.jsonl"
-
-
-def code_revision() -> str:
-    """The git commit of this code, with '+dirty' if the tree has changes; 'unknown' outside git."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True).stdout
-        return rev.stdout.strip() + ("+dirty" if dirty.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def window_config_from(d: dict) -> WindowConfig:
@@ -77,6 +66,7 @@ def train_and_export(
     change from anticipation_s before its crossing, not from its manoeuvre's start."""
     started = time.monotonic()
     out_dir = Path(out_dir)
+    revision = code_revision()
     window_options: dict = {"label_from_manoeuvre_start": not fixed_label_lead}
     if anticipation_s is not None:
         window_options["anticipation_s"] = anticipation_s
@@ -122,7 +112,8 @@ def train_and_export(
         "name": out_dir.parent.name,
         "version": out_dir.name,
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "code_revision": code_revision(),
+        "code_revision": revision.label,
+        **({"uncommitted_changes": list(revision.uncommitted)} if revision.uncommitted else {}),
         "road": {"name": road_name, "markings": markings},
         "normalisation": {
             "note": "applied inside both ONNX graphs; inputs are raw features",
@@ -206,7 +197,7 @@ def evaluate_model(
         windows, event_windows = splits.windows[split], splits.event_windows[split]
     result, artefacts = evaluate(model_dir, windows, event_windows, splits.events)
     data_kind = describe_data(data)
-    which = "the vehicles held out from training" if split == "test" else f"the {split} vehicles"
+    which = {"test": "the vehicles held out from training", "all": "every vehicle"}.get(split, f"the {split} vehicles")
     result["evaluated_on"] = f"{which} of {data_kind['description']}"
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_files = {

@@ -38,9 +38,7 @@ def plot_rmse(metrics_by_method: Mapping[str, Mapping], path: str | Path) -> Pat
     len(HORIZONS_S) floats, as from training.metrics.rmse_per_horizon}. Returns path.
     """
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
-    for ax, key, title in zip(
-        axes, ("rmse_lon_m", "rmse_lat_m"), ("longitudinal (y)", "lateral (x)"), strict=True
-    ):
+    for ax, key, title in zip(axes, ("rmse_lon_m", "rmse_lat_m"), ("longitudinal (y)", "lateral (x)"), strict=True):
         for method, metrics in metrics_by_method.items():
             ax.plot(HORIZONS_S, metrics[key], marker="o", label=method)
         ax.set_title(f"RMSE, {title}")

@@ -20,8 +20,9 @@ from math import factorial
 import numpy as np
 
 WINDOW_STEPS = 21
-"""Samples per local fit (2.1 s at 10 Hz). Measured in tests/core/test_features.py: with 0.3 m
-position noise the last-step velocity error stays below about 0.35 m/s."""
+"""Samples per local fit (2.1 s at 10 Hz). With 0.3 m position noise the last step's velocity error
+is about 0.4 m/s RMS, against 4.2 m/s from finite differences (checked, with a bound of 0.5 m/s, by
+tests/core/test_features_kinematics.py::test_derivatives_stay_stable_under_position_noise)."""
 
 POLY_ORDER = 2
 """Quadratic: the lowest order that has a second derivative."""

@@ -32,11 +32,19 @@ class _RowWiseTrajectoryNet:
         return np.stack([summary + steps, summary - steps], axis=-1).astype(np.float32)
 
 
-def _pipeline(net, markings=MARKINGS):
-    def uniform_intention(f):
-        return np.full((len(f), len(contract.INTENTIONS)), 1.0 / len(contract.INTENTIONS), np.float32)
+def _uniform_intention(f):
+    return np.full((len(f), len(contract.INTENTIONS)), 1.0 / len(contract.INTENTIONS), np.float32)
 
-    return PredictionPipeline(uniform_intention, net, markings)
+
+def _row_wise_intention(f):
+    """(B, 3) probabilities that depend on each row's features only."""
+    logits = f.sum(axis=(1, 2))[:, None] * np.array([1e-3, 2e-3, -1e-3])
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return (p / p.sum(axis=1, keepdims=True)).astype(np.float32)
+
+
+def _pipeline(net, markings=MARKINGS, intention=_uniform_intention):
+    return PredictionPipeline(intention, net, markings)
 
 
 def test_a_change_off_the_road_is_not_run_through_the_trajectory_network():
@@ -48,12 +56,13 @@ def test_a_change_off_the_road_is_not_run_through_the_trajectory_network():
 
 
 def _every_row_through_the_network(net, x, y, markings):
-    """The reference: (3, N, H, 2) outputs of all 3 N (intention, track) rows, none skipped."""
+    """The reference: (3, N, H, 2) outputs of all 3 N (intention, track) rows, none skipped, with
+    the tracks and the (3, N) target centres they were computed for."""
     tracks = features.smooth_tracks(x, y)
     lane = features.current_lane_of(tracks, markings)
     centres = road.target_centre(lane[None, :], np.arange(len(contract.INTENTIONS))[:, None], markings)
     batch = np.concatenate([features.assemble_features(tracks, markings, c) for c in centres])
-    return net(batch).astype(np.float64).reshape(len(centres), len(x), H, 2), tracks
+    return net(batch).astype(np.float64).reshape(len(centres), len(x), H, 2), tracks, centres
 
 
 @pytest.mark.parametrize(
@@ -66,10 +75,16 @@ def _every_row_through_the_network(net, x, y, markings):
 def test_the_answers_are_those_of_every_row_through_the_network(markings, lateral_positions):
     x, y = _histories(lateral_positions)
     net = _RowWiseTrajectoryNet()
-    predictions = _pipeline(net, markings).predict(x, y)
-    want, tracks = _every_row_through_the_network(_RowWiseTrajectoryNet(), x, y, markings)
+    predictions = _pipeline(net, markings, _row_wise_intention).predict(x, y)
+    want, tracks, centres = _every_row_through_the_network(_RowWiseTrajectoryNet(), x, y, markings)
+    # The intention network sees x_dev from the current lane's centre: keep's features.
+    want_p = _row_wise_intention(features.assemble_features(tracks, markings, centres[KEEP])).astype(np.float64)
     want_y = kinematics.integrate_longitudinal(tracks.y[:, -1], tracks.v_y[:, -1], want[..., 0], contract.DT_S)
+    want_x = kinematics.lateral_positions(want[..., 1], centres)
     np.testing.assert_array_equal(predictions.mode_y, want_y.transpose(1, 0, 2))
+    np.testing.assert_array_equal(predictions.mode_x, want_x.transpose(1, 0, 2))
+    np.testing.assert_array_equal(predictions.probabilities, want_p)
+    np.testing.assert_allclose(predictions.time_s, contract.DT_S * np.arange(1, H + 1), rtol=0, atol=1e-12)
     if len(markings) == 2:
         assert net.batch_sizes == [len(x)]  # keep only
 

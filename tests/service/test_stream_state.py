@@ -53,12 +53,26 @@ def test_a_track_is_ready_once_its_samples_span_the_history(hz, ready_at_frame):
     assert first_ready == ready_at_frame
 
 
-def test_a_refused_frame_leaves_the_state_untouched():
+def _two_tracks_named_a(t: float) -> StreamFrame:
+    tracks = [{"track_id": "a", "x": 5.0, "y": 15.0 * t}, {"track_id": "a", "x": 8.0, "y": 15.0 * t}]
+    return StreamFrame.model_validate({"t": t, "tracks": tracks})
+
+
+@pytest.mark.parametrize(
+    ("bad", "error", "field"),
+    [
+        (at(1.0), OutOfOrder, "t"),
+        (at(2.0, lane_markings=[0.0, 3.0, 2.0]), InvalidInput, "lane_markings"),
+        (_two_tracks_named_a(2.0), InvalidInput, "tracks[1].track_id"),
+    ],
+    ids=["time not later", "bad lane markings", "duplicate track id"],
+)
+def test_a_refused_frame_leaves_the_state_untouched(bad, error, field):
     s = state()
     s.apply(at(1.0))
-    for bad in (at(1.0), at(2.0, lane_markings=[0.0, 3.0, 2.0])):
-        with pytest.raises((OutOfOrder, InvalidInput)):
-            s.apply(bad)
+    with pytest.raises(InvalidInput) as caught:
+        s.apply(bad)
+    assert type(caught.value) is error and caught.value.field == field  # exactly this error, not a subclass
     assert s.last_t == 1.0 and s.road is None
     assert s.apply(at(1.1)).warming_up == ["a"]
 

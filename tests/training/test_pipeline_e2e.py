@@ -22,6 +22,7 @@ def tiny_sumo(tmp_path_factory):
     """A few simulated minutes of the I-80 twin (both regimes), written by `trajpred synth`."""
     out = tmp_path_factory.mktemp("sumo")
     args = ["synth", "--out-dir", str(out), "--minutes-transitional", "3", "--minutes-congested", "1.5"]
+    args += ["--minutes-motorway", "1.5"]
     assert main(args + ["--warmup-s", "150", "--seed", "3"]) == 0
     return sorted(str(p) for p in out.glob("*.txt"))
 

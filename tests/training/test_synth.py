@@ -2,6 +2,8 @@
 
 Three runs of a few simulated minutes each (about 30-45 s together on 2 cores): two with the
 same seed, to compare bytes, and one with position noise, to compare against the noise-free run.
+Each holds 4 minutes of the highD-like motorway (about 2 s of simulation), whose lateral motion
+is checked against what highD's drivers do (../shared/data/highd).
 """
 
 from __future__ import annotations
@@ -14,13 +16,18 @@ import pytest
 
 from app.cli import main
 from app.core.contract import DT_S
+from training.data.driving_stats import driving_stats
+from training.data.labels import centred_moving_average
 from training.data.ngsim import read_ngsim
-from training.data.roads import I80, LANE_WIDTH_M
+from training.data.roads import I80, LANE_WIDTH_M, TWIN_MOTORWAY
 from training.synth.cli import MANIFEST_NAME, file_name
 from training.synth.simulate import lane_changes
 
 SEED = "7"
-SHORT = ["--minutes-transitional", "2", "--minutes-congested", "2", "--warmup-s", "120", "--seed", SEED]
+SHORT = [
+    *("--minutes-transitional", "2", "--minutes-congested", "2", "--minutes-motorway", "4"),
+    *("--warmup-s", "120", "--seed", SEED),
+]
 NOISE_M = 0.25
 CENTRE_BAND_M = 0.3  # a vehicle within this of a lane centre is "in" that lane, not changing
 
@@ -64,6 +71,17 @@ def recordings(runs):
     return {regime: read_ngsim(runs["a"] / file_name(regime, "native")) for regime in ("transitional", "congested")}
 
 
+@pytest.fixture(scope="module")
+def motorway(runs):
+    return read_ngsim(runs["a"] / file_name("free", "native", road="motorway"))
+
+
+def _velocities(track, smooth_steps: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(lateral, forward) speed (T,) m/s of a track: centred differences of its 0.5 s smoothed x, y."""
+    xs, ys = (centred_moving_average(v, smooth_steps) for v in (track.x, track.y))
+    return np.gradient(xs, DT_S), np.gradient(ys, DT_S)
+
+
 def _transit_durations_s(track, markings: np.ndarray) -> list[float]:
     """Per one-lane change of a track: seconds from leaving the old lane's centre band to
     reaching the new one's (3.06 m of lateral travel). Changes not seen from end to end are skipped."""
@@ -98,9 +116,72 @@ def test_manifest_describes_the_files(runs, recordings):
 
 
 @pytest.mark.slow
-def test_vehicle_ids_are_unique_across_files(recordings):
-    ids = [{t.vehicle_id for t in r.tracks} for r in recordings.values()]
-    assert ids[0].isdisjoint(ids[1])
+def test_vehicle_ids_are_unique_across_files(recordings, motorway):
+    ids = [{t.vehicle_id for t in r.tracks} for r in (*recordings.values(), motorway)]
+    assert all(a.isdisjoint(b) for i, a in enumerate(ids) for b in ids[i + 1 :])
+
+
+@pytest.mark.slow
+def test_motorway_is_three_lanes_of_3_75_m(motorway):
+    assert motorway.road is TWIN_MOTORWAY  # chosen by the reader from the file's name
+    np.testing.assert_allclose(motorway.road.markings, (0.0, 3.75, 7.5, 11.25))
+    x = np.concatenate([t.x for t in motorway.tracks])
+    assert 0.0 < x.min() and x.max() < 11.25
+    assert len(motorway.tracks) > 150
+
+
+@pytest.mark.slow
+def test_motorway_never_slides_sideways(motorway):
+    # Real drivers above walking pace steer at a few degrees: in highD no step moves sideways
+    # faster than 0.3 x its forward speed, and the heading while moving sideways (> 0.2 m/s)
+    # stays below 6 deg at p99. The old twin (SUMO's default lateral speeds) had 20 % above 15 deg.
+    vx, vy = (np.concatenate(v) for v in zip(*(_velocities(t) for t in motorway.tracks), strict=True))
+    fast = vy > 5.0
+    assert fast.mean() > 0.99
+    assert not np.any(np.abs(vx[fast]) > 0.3 * vy[fast])
+    moving = np.abs(vx) > 0.2
+    assert moving.sum() > 1000
+    heading = np.degrees(np.arctan2(np.abs(vx[moving]), vy[moving]))
+    assert heading.max() < 15.0 and np.percentile(heading, 99) < 6.0, np.percentile(heading, [50, 99, 100])
+
+
+@pytest.mark.slow
+def test_motorway_trucks_keep_right_and_speeds_are_highd_like(motorway):
+    lanes = {cls: np.concatenate([t.lane_id for t in motorway.tracks if t.v_class == cls]) for cls in (2, 3)}
+    right = len(TWIN_MOTORWAY.markings) - 1  # Lane_ID of the rightmost lane
+    # highD recording 36: trucks 80 % of the time in the right lane, cars 12 %.
+    assert np.mean(lanes[3] == right) > 0.75
+    assert np.mean(lanes[2] == right) < 0.3
+    speed = {
+        cls: [(t.y[-1] - t.y[0]) / ((len(t) - 1) * DT_S) for t in motorway.tracks if t.v_class == cls and len(t) > 50]
+        for cls in (2, 3)
+    }
+    # highD at 120 km/h: cars 31.5 m/s, trucks 23.7 m/s (medians of each track's mean speed).
+    assert 28.0 < np.median(speed[2]) < 35.0
+    assert 22.0 < np.median(speed[3]) < 25.5
+
+
+@pytest.mark.slow
+def test_motorway_lane_changes_and_lane_keeping_are_highd_like(motorway):
+    summary = driving_stats([motorway]).summary
+    motion, offset = summary["lane_change_motion"], summary["keep_offset"]
+    assert motion["measured"] >= 15, motion
+    # highD (trajpred compare): the lateral motion of a change lasts 5.1 / 6.8 / 9.2 s (p10 / p50
+    # / p90); the old twin's 2.3 / 3.8 / 5.2 s. A lane keeper is 0.24 / 0.61 m (p50 / p90) from
+    # its lane's centre; the old twin's 0.00 / 0.97 m.
+    assert 5.0 < motion["duration"]["p50_s"] < 8.5, motion
+    assert 0.15 < offset["p50_m"] < 0.35 and 0.4 < offset["p90_m"] < 0.8, offset
+
+
+@pytest.mark.slow
+def test_i80_lateral_motion_is_steered_not_slid(recordings):
+    # The I-80 merge cannot look like highD (its ramp vehicles stopped at the end of the auxiliary
+    # lane slide sideways, a SUMO rule), but the lateral-speed bound tied to forward speed keeps most
+    # lateral motion steered: the old twin had 22 % of it above 15 deg and 0.6 % crab steps.
+    summary = driving_stats(list(recordings.values())).summary
+    heading = summary["heading_moving_laterally"]
+    assert heading["share_above_15deg"] < 0.12, heading
+    assert summary["crab"]["share"] < 0.004, summary["crab"]
 
 
 @pytest.mark.slow

@@ -13,15 +13,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
+
+from training.data.files import write_atomic
+from training.data.sources import DATA_HELP
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Declares the subcommand's options (argparse only: importing this module is cheap)."""
-    parser.add_argument("--data", nargs="+", required=True, metavar="PATH", help="NGSIM trajectory files")
+    parser.add_argument(
+        "--data",
+        nargs="+",
+        required=True,
+        metavar="PATH",
+        help=DATA_HELP,
+    )
     parser.add_argument("--road", default=None, help="i80 or us101 (default: guessed from each file's name)")
     parser.add_argument(
         "--anticipation-s",
@@ -42,26 +49,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run(args: argparse.Namespace) -> int:
     """Reads, labels, windows, splits and saves; prints the statistics. Returns the exit code."""
     from dataclasses import asdict
 
     from app.core.contract import INTENTIONS
     from training.data.labels import find_all_lane_changes
-    from training.data.ngsim import read_ngsim
     from training.data.roads import road_named
+    from training.data.sources import read_recordings
     from training.data.stats import dataset_statistics, format_statistics
     from training.data.windows import (
         WindowConfig,
@@ -74,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = WindowConfig(stride_steps=args.stride_steps, anticipation_s=args.anticipation_s)
         road = road_named(args.road) if args.road else None  # None: the reader picks by file name
-        recordings = [read_ngsim(path, road=road) for path in args.data]
+        recordings = read_recordings(args.data, road=road)
         events = find_all_lane_changes(recordings, config.labels)
         windows = build_windows(recordings, config, events)
         splits = split_by_vehicle(windows, fractions=args.fractions, seed=args.seed)
@@ -101,11 +96,11 @@ def run(args: argparse.Namespace) -> int:
                 "crossing_frame": first_frame + e.crossing_index,
             }
         )
-    _write_text_atomic(out / "events.json", json.dumps(event_rows, indent=1) + "\n")
+    write_atomic(out / "events.json", json.dumps(event_rows, indent=1) + "\n")
     stats = dataset_statistics(recordings, splits, events)
     stats["event_windows"] = {name: len(part) for name, part in event_splits.items()}
     stats["config"] = {**asdict(config), "seed": args.seed, "fractions": list(args.fractions)}
-    _write_text_atomic(out / "stats.json", json.dumps(stats, indent=2) + "\n")
+    write_atomic(out / "stats.json", json.dumps(stats, indent=2) + "\n")
     print(format_statistics(stats))
     print(f"written to {out}")
     return 0

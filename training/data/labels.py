@@ -135,7 +135,7 @@ def manoeuvre_lead_s(
     return max(crossing_time_s - start * DT_S, 0.0)
 
 
-def _settled_lane(xs: np.ndarray, markings: np.ndarray, margin_m: float) -> np.ndarray:
+def settled_lane(xs: np.ndarray, markings: np.ndarray, margin_m: float) -> np.ndarray:
     """(T,) lane index where xs is settled (margin_m inside its lane), -1 elsewhere."""
     lane = road.current_lane(xs, markings)
     left_gap = xs - markings[lane]
@@ -172,7 +172,7 @@ def find_lane_changes(
     config = config or LabelConfig()
     markings = road.validate_markings(markings)
     xs = centred_moving_average(track.x, config.smooth_steps)
-    runs = _settled_runs(_settled_lane(xs, markings, config.margin_m), config.min_dwell_steps)
+    runs = _settled_runs(settled_lane(xs, markings, config.margin_m), config.min_dwell_steps)
     # Consecutive runs in one lane (an excursion towards a line that came back) merge into one
     # stay: (lane, first index of its first run, last index of its last run).
     stays: list[list[int]] = []
@@ -218,9 +218,7 @@ def find_lane_changes(
     return events
 
 
-def find_all_lane_changes(
-    recordings: Iterable[Recording], config: LabelConfig | None = None
-) -> list[LaneChangeEvent]:
+def find_all_lane_changes(recordings: Iterable[Recording], config: LabelConfig | None = None) -> list[LaneChangeEvent]:
     """Lane changes of every track of every recording, ordered by recording, track and time."""
     events: list[LaneChangeEvent] = []
     for r, recording in enumerate(recordings):

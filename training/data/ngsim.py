@@ -1,7 +1,7 @@
 """NGSIM trajectory files: read one into a Recording, write a Recording as one.
 
-Two layouts of the same 18 columns (docs/anchors.md, "Conventions of the field"), told apart by
-their content, not by the file name:
+Two layouts of the same 18 columns (COLUMNS below, as in the NGSIM data's documentation), told
+apart by their content, not by the file name:
 
 - native: the original release; whitespace-separated, no header, the columns in COLUMNS order;
 - csv: a header row naming the columns, comma-separated, as data.transportation.gov exports them:
@@ -33,7 +33,7 @@ import numpy as np
 
 from app.core.contract import DT_S
 from training.data.roads import FT_TO_M, guess_road, road_named
-from training.data.tracks import Recording, Road, Track
+from training.data.tracks import MIN_TRACK_STEPS, Recording, Road, Track
 
 logger = logging.getLogger(__name__)
 
@@ -66,9 +66,6 @@ GLOBAL_TIME_EPOCH_MS = 1_113_433_200_000
 
 DECIMALS = 3
 """Decimals of every length and speed written: 0.001 ft is 0.3 mm, far below NGSIM's noise."""
-
-MIN_TRACK_ROWS = 2
-"""Pieces shorter than this are dropped: a single position has no velocity."""
 
 _POSITIVE_INT = "a positive integer"
 _NON_NEGATIVE_INT = "a non-negative integer"
@@ -455,7 +452,7 @@ def _split_tracks(values: dict[str, np.ndarray]) -> list[Track]:
     segments: dict[int, int] = {}  # vehicle -> pieces kept so far
     short = 0
     for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
-        if e - s < MIN_TRACK_ROWS:
+        if e - s < MIN_TRACK_STEPS:
             short += 1
             continue
         vid = int(vehicle[s])
@@ -479,7 +476,7 @@ def _split_tracks(values: dict[str, np.ndarray]) -> list[Track]:
             )
         )
     if short:
-        logger.info("dropped %d pieces shorter than %d rows", short, MIN_TRACK_ROWS)
+        logger.info("dropped %d pieces shorter than %d rows", short, MIN_TRACK_STEPS)
     return tracks
 
 

@@ -17,6 +17,10 @@ widened by one 12 ft lane to 7 bands, 0 to 84 ft. Vehicles on either ramp are th
 and a merge from the on-ramp or an exit onto the off-ramp is a crossing of the marking at 72 ft,
 like any lane change. Lane_ID 8 then lies in band 7 (index 6), not band 8: code that needs lanes
 takes them from x and these markings (as training.data.labels does), never from Lane_ID.
+
+The SUMO twin's motorway (training/synth/network.py, `motorway_layout`) is no NGSIM road: a German
+motorway carriageway shaped like highD's, 3 lanes of 3.75 m, 0 to 11.25 m. Its files are written
+in the NGSIM format and named '...motorway...', which is how `guess_road` knows them.
 """
 
 from __future__ import annotations
@@ -45,9 +49,19 @@ I80 = Road("i80", markings=_even_lanes(7))
 US101 = Road("us101", markings=_even_lanes(7))
 """US-101: 5 freeway lanes, the auxiliary lane (6) and one band shared by the ramps (7 and 8)."""
 
-ROADS: dict[str, Road] = {"i80": I80, "us101": US101}
+MOTORWAY_LANE_WIDTH_M = 3.75
+"""A German motorway lane (training/synth/network.py builds the twin's with the same width)."""
 
-for _road in ROADS.values():
+TWIN_MOTORWAY = Road("twin_motorway", markings=(0.0, 3.75, 7.5, 11.25))
+"""The SUMO twin's highD-like motorway: 3 lanes of 3.75 m, lane 1 (leftmost) the fast lane."""
+
+ROADS: dict[str, Road] = {"i80": I80, "us101": US101}
+"""The NGSIM roads, by normalised name."""
+
+TWIN_ROADS: dict[str, Road] = {"twinmotorway": TWIN_MOTORWAY}
+"""Roads that only the SUMO twin drives (its I-80 is the NGSIM one), by normalised name."""
+
+for _road in (*ROADS.values(), *TWIN_ROADS.values()):
     validate_markings(_road.markings)  # a typo above should fail at import, not in training
 
 
@@ -57,14 +71,19 @@ def _normalise(name: str) -> str:
 
 
 def road_named(name: str) -> Road:
-    """The known road called name (case, dashes and spaces ignored: 'I-80' is 'i80')."""
-    road = ROADS.get(_normalise(name))
+    """The known road called name (case, dashes, underscores and spaces ignored: 'I-80' is 'i80')."""
+    known = {**ROADS, **TWIN_ROADS}
+    road = known.get(_normalise(name))
     if road is None:
-        raise ValueError(f"unknown road {name!r}; known roads: {', '.join(ROADS)}")
+        raise ValueError(f"unknown road {name!r}; known roads: {', '.join(r.name for r in known.values())}")
     return road
 
 
 def guess_road(path: str | os.PathLike) -> Road:
-    """US-101 if the file's name contains '101', else I-80 (the paper's road)."""
+    """The twin's motorway if the file's name contains 'motorway', US-101 if it contains '101', else
+    I-80 (the paper's road)."""
     # The name only, not the directories: '/data/run101/i80-0400.txt' is an I-80 file.
-    return US101 if "101" in os.path.basename(os.fspath(path)) else I80
+    name = os.path.basename(os.fspath(path)).lower()
+    if "motorway" in name:
+        return TWIN_MOTORWAY
+    return US101 if "101" in name else I80

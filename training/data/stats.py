@@ -97,8 +97,7 @@ def format_statistics(stats: dict) -> str:
         f"{stats['vehicle_time_s'] / 3600:.2f} vehicle-hours",
         f"mean speed      {speed:.2f} m/s ({speed * 3.6:.1f} km/h)" if speed is not None else "mean speed  -",
         f"lane changes    {lc['total']} (left {lc['left']}, right {lc['right']}; {lc['vehicles']} vehicles)",
-        f"windows         {stats['windows']}  "
-        + "  ".join(f"{c} {stats['per_class'][c]}" for c in INTENTIONS),
+        f"windows         {stats['windows']}  " + "  ".join(f"{c} {stats['per_class'][c]}" for c in INTENTIONS),
     ]
     for name, part in stats.get("splits", {}).items():
         classes = "  ".join(f"{c} {part['per_class'][c]}" for c in INTENTIONS)

@@ -18,6 +18,11 @@ class Road:
         return np.asarray(self.markings, dtype=np.float64)
 
 
+MIN_TRACK_STEPS = 2
+"""Fewest steps of a Track: the readers and the SUMO twin drop shorter pieces (a single position has
+no velocity)."""
+
+
 @dataclass
 class Track:
     """One vehicle's continuous track at 10 Hz (no gaps). Arrays are (T,)."""

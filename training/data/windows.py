@@ -174,15 +174,7 @@ class WindowSet:
         if not parts:
             raise ValueError("concatenate needs at least one WindowSet")
         roads: list[np.ndarray] = []
-        road_maps = []
-        for part in parts:
-            mapping = np.empty(len(part.roads), dtype=np.int64)
-            for i, markings in enumerate(part.roads):
-                found = [j for j, known in enumerate(roads) if np.array_equal(known, markings)]
-                if not found:
-                    roads.append(markings)
-                mapping[i] = found[0] if found else len(roads) - 1
-            road_maps.append(mapping)
+        road_maps = [np.array([_road_index(roads, m) for m in part.roads], dtype=np.int64) for part in parts]
         same_sources = all(p.sources == parts[0].sources for p in parts)
         sources = list(parts[0].sources) if same_sources else [s for p in parts for s in p.sources]
         offsets = np.zeros(len(parts), dtype=np.int64)
@@ -241,8 +233,7 @@ class WindowSet:
             header = json.loads(str(data["header"]))
             if header.get("format_version") != FORMAT_VERSION:
                 raise ValueError(
-                    f"{path}: window file format {header.get('format_version')!r}, "
-                    f"this code reads {FORMAT_VERSION}"
+                    f"{path}: window file format {header.get('format_version')!r}, this code reads {FORMAT_VERSION}"
                 )
             arrays = {name: data[name] for name in _ARRAY_FIELDS}
             roads = [data[f"road_{i}"] for i in range(header["n_roads"])]
@@ -286,15 +277,20 @@ class _Flat:
     gid: dict[tuple[int, int], int]  # (recording, track) -> global track id
 
 
+def _road_index(roads: list[np.ndarray], markings: np.ndarray) -> int:
+    """Index of lane markings in roads, compared by value; appended to roads if new."""
+    for j, known in enumerate(roads):
+        if np.array_equal(known, markings):
+            return j
+    roads.append(markings)
+    return len(roads) - 1
+
+
 def _flatten(recordings: Sequence[Recording]) -> _Flat:
     roads: list[np.ndarray] = []
-    road_of_recording = []
-    for recording in recordings:
-        markings = road.validate_markings(recording.road.markings_array())
-        found = [j for j, known in enumerate(roads) if np.array_equal(known, markings)]
-        if not found:
-            roads.append(markings)
-        road_of_recording.append(found[0] if found else len(roads) - 1)
+    road_of_recording = [
+        _road_index(roads, road.validate_markings(recording.road.markings_array())) for recording in recordings
+    ]
     refs = [(r, t, track) for r, rec in enumerate(recordings) for t, track in enumerate(rec.tracks)]
     lengths = np.array([len(track) for _, _, track in refs], dtype=np.int64)
     offsets = np.zeros(len(refs), dtype=np.int64)
@@ -374,9 +370,7 @@ def _label(
                 if config.label_from_manoeuvre_start:
                     lead_s = min(lead_s, event.lead_s)
                 hit = (
-                    (dt > -config.crossing_grace_s)
-                    & (dt <= lead_s + _EPS_S)
-                    & (observed_lane[a:b] == event.from_lane)
+                    (dt > -config.crossing_grace_s) & (dt <= lead_s + _EPS_S) & (observed_lane[a:b] == event.from_lane)
                 )
                 intention[a:b][hit] = event.direction
             else:
@@ -405,15 +399,16 @@ def _assemble(
     x_fut, y_fut = flat.x[fut_idx], flat.y[fut_idx]
     road_index = flat.road[gid]
     # The service rejects tracks off the road (road.check_on_road); such windows cannot be served
-    # and would only teach clipped lanes, so they are dropped.
-    low = np.array([m[0] - road.OFF_ROAD_MARGIN_M for m in flat.roads])[road_index]
-    high = np.array([m[-1] + road.OFF_ROAD_MARGIN_M for m in flat.roads])[road_index]
-    on_road = (
-        (x_hist.min(axis=1) >= low)
-        & (x_hist.max(axis=1) <= high)
-        & (x_fut.min(axis=1) >= low)
-        & (x_fut.max(axis=1) <= high)
-    )
+    # and would only teach clipped lanes, so they are dropped, by the core's rule (road.off_road):
+    # a window is off the road if any of its positions is, so if its leftmost or rightmost one is.
+    extremes = np.stack(
+        (np.minimum(x_hist.min(axis=1), x_fut.min(axis=1)), np.maximum(x_hist.max(axis=1), x_fut.max(axis=1))),
+        axis=1,
+    )  # (N, 2) m
+    on_road = np.ones(len(gid), dtype=bool)
+    for r, markings in enumerate(flat.roads):
+        rows = road_index == r
+        on_road[rows] = ~road.off_road(extremes[rows], markings).any(axis=1)
     keep_rows = order[on_road]
     if not on_road.all():  # copying (N, H) arrays is the cost; skip it when nothing is dropped
         gid, end_step, road_index = gid[on_road], end_step[on_road], road_index[on_road]
@@ -559,10 +554,7 @@ def split_by_vehicle(
     cuts = np.round(np.cumsum(fractions) * vehicles.size).astype(np.int64)
     cuts[-1] = vehicles.size
     bounds = np.concatenate(([0], cuts))
-    return {
-        name: windows.subset(np.isin(uids, shuffled[bounds[i] : bounds[i + 1]]))
-        for i, name in enumerate(SPLITS)
-    }
+    return {name: windows.subset(np.isin(uids, shuffled[bounds[i] : bounds[i + 1]])) for i, name in enumerate(SPLITS)}
 
 
 def split_like(windows: WindowSet, splits: Mapping[str, WindowSet]) -> dict[str, WindowSet]:

@@ -1,7 +1,9 @@
-"""`trajpred synth`: simulate the SUMO I-80 twin and write one NGSIM file per regime.
+"""`trajpred synth`: simulate the SUMO twin and write one NGSIM file per regime.
 
-The two regimes run in parallel processes (libsumo holds one simulation per process). Vehicle
-ids are renumbered to be unique across the files, in regime order. Beside the files goes
+Three regimes: I-80's transitional and congested merge, and a free-flowing highD-like motorway
+(training/synth/demand.py). They run in parallel processes (libsumo holds one simulation per
+process; the short motorway runs after the transitional regime in its process). Vehicle ids are
+renumbered to be unique across the files, in regime order. Beside the files goes
 synth_manifest.json: seed, settings, SUMO version, per-file counts and the wall time.
 """
 
@@ -28,6 +30,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--minutes-congested", type=float, default=30.0, help="recorded minutes, like I-80 5:00-5:30 (0 skips)"
     )
+    parser.add_argument(
+        "--minutes-motorway",
+        type=float,
+        default=60.0,
+        # An hour, as long as the I-80 regimes together and about highD's 5 shared recordings (91
+        # minutes), for a quarter of their simulation time: the motorway holds few vehicles.
+        help="recorded minutes of the free-flowing highD-like motorway (0 skips)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seeds SUMO, the driver population and the noise")
     parser.add_argument(
         "--noise-m", type=float, default=0.0, help="std (m) of Gaussian noise added to every x and y (0: none)"
@@ -37,7 +47,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--warmup-s",
         type=float,
         default=None,
-        help="override both regimes' unrecorded warm-up, s (default: each regime's own, 240 s)",
+        help="override every regime's unrecorded warm-up, s (default: each regime's own, 240 s; motorway 90 s)",
     )
     parser.add_argument("--jobs", type=int, default=2, help="parallel simulations (at most one per regime)")
     parser.add_argument(
@@ -59,9 +69,9 @@ def _write_job(recording: Recording, path: str, fmt: str) -> None:
     write_ngsim(recording, path, fmt=fmt)
 
 
-def file_name(regime_name: str, fmt: str) -> str:
-    """Name of a regime's NGSIM file: 'i80' in it lets the reader pick the I-80 road."""
-    return f"sumo-i80-{regime_name}.{'txt' if fmt == 'native' else 'csv'}"
+def file_name(regime_name: str, fmt: str, road: str = "i80") -> str:
+    """Name of a regime's NGSIM file: 'i80' or 'motorway' in it lets the reader pick the road."""
+    return f"sumo-{road}-{regime_name}.{'txt' if fmt == 'native' else 'csv'}"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,24 +84,32 @@ def run(args: argparse.Namespace) -> int:
     import time
     from concurrent.futures import ProcessPoolExecutor
 
-    from training.synth.demand import congested, transitional
+    from training.synth import tools
+    from training.synth.demand import congested, motorway, transitional
     from training.synth.simulate import LANE_CHANGE_DEBOUNCE_STEPS, SumoOptions
 
     t0 = time.perf_counter()
     # Each regime keeps its index (and so its seeds) whether or not the other one runs.
     regimes = [
         (i, r)
-        for i, r in enumerate((transitional(args.minutes_transitional), congested(args.minutes_congested)))
+        for i, r in enumerate(
+            (
+                transitional(args.minutes_transitional),
+                congested(args.minutes_congested),
+                motorway(args.minutes_motorway),
+            )
+        )
         if r.minutes > 0
     ]
+    # Expected failures are raised for app/cli.py's main to report as one line on stderr.
     if not regimes:
-        print("trajpred synth: nothing to simulate (both regimes have 0 minutes)")
-        return 2
+        raise SystemExit("nothing to simulate (every regime has 0 minutes)")
     if args.warmup_s is not None:
         regimes = [(i, dataclasses.replace(r, warmup_s=args.warmup_s)) for i, r in regimes]
     if args.noise_m < 0:
-        print(f"trajpred synth: --noise-m must be >= 0, got {args.noise_m}")
-        return 2
+        raise SystemExit(f"--noise-m must be >= 0, got {args.noise_m}")
+    for tool in ("netconvert", "sumo"):
+        tools.sumo_tool(tool)  # MissingToolError now, rather than from each worker once it has started
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
@@ -106,8 +124,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 results = [f.result() for f in futures]
             except Exception as error:  # a SUMO or netconvert failure: one line, not a traceback
-                print(f"trajpred synth: simulation failed: {error}")
-                return 1
+                raise SystemExit(f"simulation failed: {error}") from error
 
             # Unique ids across the files: each regime's ids (1..n) shift past the previous ones.
             offset = 0
@@ -118,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
                 result.stats["vehicle_ids"] = [min(ids), max(ids)] if ids else []
                 offset = max(ids, default=offset)
 
-            paths = [out_dir / file_name(r.regime.name, args.format) for r in results]
+            paths = [out_dir / file_name(r.regime.name, args.format, r.regime.road) for r in results]
             writes = [
                 pool.submit(_write_job, r.recording, str(p), args.format) for r, p in zip(results, paths, strict=True)
             ]
@@ -131,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         stats = dict(result.stats)
         files.append({"file": path.name, **stats})
     manifest = {
-        "generator": "trajpred synth (SUMO twin of I-80)",
+        "generator": "trajpred synth (SUMO twin of I-80 and of a highD-like motorway)",
         "seed": args.seed,
         "format": args.format,
         "noise_m": args.noise_m,

@@ -1,9 +1,17 @@
-"""Traffic demand of the SUMO twin: a population of drivers and the flows of the two regimes.
+"""Traffic demand of the SUMO twin: a population of drivers and the flows of the three regimes.
 
 Per-driver variation comes from two levels: every vehicle type below is one sampled "driver
-profile" (its own reaction time, imperfection, aggressiveness, lane-change eagerness), and
-within a profile SUMO draws each vehicle's speedFactor from a normal distribution (speedDev).
-Profiles are sampled with a seeded numpy generator, so the same seed writes the same file.
+profile" (its own reaction time, imperfection, aggressiveness, lane-change eagerness, lateral
+speed and place within the lane), and within a profile SUMO draws each vehicle's speedFactor from
+a normal distribution (speedDev). Profiles are sampled with a seeded numpy generator, so the same
+seed writes the same file.
+
+Two regimes are I-80's (a merge in dense traffic, US rules: passing on either side); the third,
+`motorway`, is a free-flowing German motorway shaped like the highD recordings (keep right, no
+passing on the right, trucks governed to about 90 km/h). The lateral motion of every profile was
+tuned to highD, the only real recordings at hand (5 recordings in ../shared/data/highd: a lane
+change's lateral motion lasts 4.0 / 6.2 / 9.2 s at p10 / p50 / p90; a vehicle keeping its lane is
+0.24 / 0.60 m (p50 / p90) from the lane centre; heading while moving sideways stays below 6 deg).
 """
 
 from __future__ import annotations
@@ -14,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training.synth.network import ROUTES
+from training.synth.network import NetworkLayout
 
 DRIVER_MIX = "drivers"
 """Id of the vTypeDistribution every flow draws its vehicles from."""
@@ -43,6 +51,9 @@ class Regime:
     demand_start: float = 1.0  # flow multiplier at the first recorded frame (and in the warm-up)
     demand_end: float = 1.0  # flow multiplier at the last recorded frame
     clock_start_s: float = 0.0  # time of day of the first recorded frame, seconds after 16:00
+    road: str = "i80"  # the network: "i80" (network.NetworkLayout) or "motorway" (network.motorway_layout)
+    # US drivers pass on either side; German law forbids passing on the right (SUMO's default).
+    overtake_right: bool = True
 
     def as_dict(self) -> dict:
         """The regime as plain JSON-ready values, for the manifest."""
@@ -83,6 +94,28 @@ def congested(minutes: float = 30.0) -> Regime:
     )
 
 
+def motorway(minutes: float = 20.0) -> Regime:
+    """Like highD's free-flowing recordings (26-43 at location A, 120 km/h): 3 lanes, trucks keeping
+    right, demand rising from 2,100 to 3,600 veh/h (highD: 1,800-4,200 veh/h per direction in the
+    free-flowing recordings 01, 30, 36, 43)."""
+    return Regime(
+        name="free",
+        minutes=minutes,
+        warmup_s=90.0,  # 1.5 km at the slowest trucks' 22 m/s: the road is full and mixed
+        mainline_veh_h=3000.0,
+        ramp_veh_h=0.0,
+        exit_share=0.0,
+        truck_share=0.20,  # highD: 0.15-0.23 per recording
+        moto_share=0.0,  # highD's classes are cars and trucks only
+        bottleneck_speed_ms=33.33,  # unused: the motorway has no bottleneck
+        demand_start=0.7,
+        demand_end=1.2,
+        clock_start_s=7200.0,  # 18:00, so its frames never share numbers with the I-80 regimes'
+        road="motorway",
+        overtake_right=False,
+    )
+
+
 @dataclass(frozen=True)
 class PopulationSize:
     """How many sampled driver profiles each vehicle family gets."""
@@ -105,45 +138,122 @@ def _action_step(rng: np.random.Generator, tau_s: float) -> str:
     return f"{rng.choice(options):.1f}"
 
 
-def _car_profile(rng: np.random.Generator) -> dict[str, str]:
+@dataclass(frozen=True)
+class LateralTuning:
+    """How drivers move sideways (SL2015 parameters), shared by every family; see `_lateral`."""
+
+    # Lateral speed bound: lcMaxSpeedLatStanding + lcMaxSpeedLatFactor * forward speed (m/s),
+    # below maxSpeedLat. SUMO's default (maxSpeedLat + 1.0 * speed) lets a car crawling at
+    # 2 m/s slide sideways at 1 m/s, a 27 deg heading that no real driver steers. With 0.05 +
+    # 0.1 * speed a heading above 15 deg needs a speed under 0.3 m/s: in a 4 min I-80
+    # transitional run the share of lateral motion above 15 deg fell from 25 % to 6 %, the rest
+    # being SUMO's unbounded slide of a vehicle stopped at the end of the auxiliary lane (the bound
+    # applies only while lane is left ahead). Tighter (0 + 0.05 * speed) jams the merge: ramp
+    # vehicles cannot get in. On the motorway (over 20 m/s) it never binds.
+    max_speed_lat_standing: float = 0.05
+    max_speed_lat_factor: float = 0.1
+    # Std (m) of a profile's preferred offset from the lane centre.
+    offset_std_m: float = 0.2
+    # SL2015's lateral imperfection (lcSigma): a slow random wander about the chosen place.
+    sigma_range: tuple[float, float] = (0.2, 0.5)
+
+
+LATERAL = LateralTuning()
+
+
+def _lateral(
+    rng: np.random.Generator,
+    width_m: float,
+    lane_width_m: float,
+    max_speed_lat: tuple[float, float],
+    accel_lat: tuple[float, float],
+) -> dict[str, str]:
+    """A profile's lateral behaviour: how fast it changes lanes and where in its lane it drives."""
+    # Each driver keeps its own place in the lane (latAlignment as a number: metres from the
+    # centre), as real drivers do: highD's lane keepers are 0.24 m (p50) / 0.60 m (p90) from the
+    # centre; |N(0, 0.3)| has p50 0.20 and p90 0.49, and the wobble of lane keeping adds the rest.
+    # Never closer than 0.3 m to a marking, or the lane-change counter would see line touches.
+    room = max(0.0, 0.5 * (lane_width_m - width_m) - 0.3)
+    offset = float(np.clip(rng.normal(0.0, LATERAL.offset_std_m), -room, room))
+    return {
+        # m/s and m/s^2: SL2015 accelerates sideways at lcAccelLat up to maxSpeedLat and brakes
+        # again before the new lane's centre, so a 3.75 m change at 0.8 m/s and 0.35 m/s^2 takes
+        # 2 * 2.3 s ramping + 1.5 s cruising, about 6 s (highD: median 6.2 s).
+        "maxSpeedLat": _fmt(rng.uniform(*max_speed_lat)),
+        "lcAccelLat": _fmt(rng.uniform(*accel_lat)),
+        "lcMaxSpeedLatStanding": _fmt(LATERAL.max_speed_lat_standing),
+        "lcMaxSpeedLatFactor": _fmt(LATERAL.max_speed_lat_factor),
+        "latAlignment": _fmt(offset),
+        "lcSigma": _fmt(rng.uniform(*LATERAL.sigma_range)),
+        # Eagerness to hold that place rather than drift for small speed gains (default 1): the
+        # old twin's lane keepers wandered up to 1.1-1.4 m (p90) from the centre.
+        "lcSublane": _fmt(rng.uniform(2.0, 4.0)),
+        # Reluctance to straddle a marking for a speed gain (default 0).
+        "lcLaneDiscipline": _fmt(rng.uniform(0.5, 1.0)),
+    }
+
+
+def _car_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) -> dict[str, str]:
     tau = rng.uniform(0.8, 1.6)  # s, desired time headway
+    width = float(np.clip(rng.normal(1.8, 0.08), 1.6, 2.0))  # m
+    german = regime.road == "motorway"
     # Ranges are chosen around SUMO's defaults so that the mean driver is an ordinary one and the
     # tails are the timid and the assertive drivers that make real lane-change data varied.
-    return {
+    attrs = {
         "vClass": "passenger",
         "length": _fmt(np.clip(rng.normal(4.7, 0.45), 3.8, 5.8)),  # m
-        "width": _fmt(np.clip(rng.normal(1.8, 0.08), 1.6, 2.0)),  # m
+        "width": _fmt(width),
         "minGap": _fmt(rng.uniform(1.5, 3.0)),  # m, bumper gap at standstill
         "accel": _fmt(np.clip(rng.normal(2.6, 0.4), 1.6, 3.6)),  # m/s^2
         "decel": _fmt(np.clip(rng.normal(4.5, 0.5), 3.5, 5.5)),  # m/s^2, comfortable braking
         "sigma": _fmt(rng.uniform(0.2, 0.7)),  # Krauss driver imperfection
         "tau": _fmt(tau),
         "actionStepLength": _action_step(rng, tau),
-        "speedFactor": f"normc({_fmt(rng.normal(1.05, 0.06))},{_fmt(rng.uniform(0.04, 0.10))},0.6,1.5)",
         "lcStrategic": _fmt(rng.uniform(0.5, 2.0)),
         "lcCooperative": _fmt(rng.uniform(0.5, 1.0)),
-        "lcSpeedGain": _fmt(rng.uniform(0.2, 1.2)),
-        "lcKeepRight": _fmt(rng.uniform(0.3, 1.5)),
-        # US drivers pass on either side: SL2015's default (0.1) makes speed-gain changes to the
-        # right ten times less likely than to the left; 0.3-1 is closer to symmetric.
-        "lcSpeedGainRight": _fmt(rng.uniform(0.3, 1.0)),
         "lcAssertive": _fmt(rng.uniform(0.8, 1.6)),
         # No pushy drivers: with lcPushy > 0, SL2015 makes the pushed neighbour dodge by up to a
         # sublane in one 0.1 s step (ten times more lateral jumps of ~0.9 m) and causes collisions.
         "lcPushy": "0.000",
-        "lcSublane": _fmt(rng.uniform(0.5, 1.5)),
         "lcImpatience": _fmt(rng.uniform(0.0, 0.8)),
-        "maxSpeedLat": _fmt(rng.uniform(0.8, 1.3)),  # m/s: a 3.66 m change takes about 3-5 s
-        "lcAccelLat": _fmt(rng.uniform(0.8, 1.2)),  # m/s^2
     }
+    if german:
+        attrs.update(
+            # Desired speed = speedFactor * 120 km/h. highD's cars at 120 km/h (recordings 30, 36,
+            # 43: mean speed per track) drive 25.4 / 31.5 / 35.6 m/s at p10 / p50 / p90; the
+            # profile means N(0.95, 0.08) and the spread within a profile (0.05) give desired
+            # speeds of 27.5 / 31.7 / 35.9 m/s, and the slower traffic ahead pulls the low end down.
+            speedFactor=f"normc({_fmt(rng.normal(1.02, 0.08))},0.050,0.6,1.4)",
+            # highD has 0.23 lane changes per vehicle-km (`trajpred compare`). Without passing
+            # on the right, SL2015's drivers seldom change: 0.16 per vehicle-km with lcSpeedGain
+            # 1-3 and lcKeepRight 0.5-1.5 (a 60 min run), cars hugging the left lanes (10 % of
+            # the time in the right one). Eager to pass and to go back right (2-4 each, defaults
+            # 1), they change about 45 % more often (10 min runs: 0.13 -> 0.19 per vehicle-km of
+            # the rough measure) and use the right lane 15 % of the time (highD 36: 12 %).
+            lcSpeedGain=_fmt(rng.uniform(2.0, 4.0)),
+            lcKeepRight=_fmt(rng.uniform(2.0, 4.0)),
+        )
+    else:
+        attrs.update(
+            speedFactor=f"normc({_fmt(rng.normal(1.05, 0.06))},{_fmt(rng.uniform(0.04, 0.10))},0.6,1.5)",
+            lcSpeedGain=_fmt(rng.uniform(0.2, 1.2)),
+            lcKeepRight=_fmt(rng.uniform(0.3, 1.5)),
+            # US drivers pass on either side: SL2015's default (0.1) makes speed-gain changes to the
+            # right ten times less likely than to the left; 0.3-1 is closer to symmetric.
+            lcSpeedGainRight=_fmt(rng.uniform(0.3, 1.0)),
+        )
+    # Cars: 0.6-1.0 m/s and 0.25-0.5 m/s^2 spread the change's duration over highD's 4-9 s.
+    attrs.update(_lateral(rng, width, lane_width_m, (0.7, 1.4), (0.2, 0.5)))
+    return attrs
 
 
-def _truck_profile(rng: np.random.Generator) -> dict[str, str]:
+def _truck_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) -> dict[str, str]:
     tau = rng.uniform(1.3, 2.0)
-    return {
+    width = 2.5
+    attrs = {
         "vClass": "truck",
         "length": _fmt(np.clip(rng.normal(12.0, 3.0), 7.5, 18.0)),
-        "width": "2.50",
+        "width": _fmt(width),
         "minGap": _fmt(rng.uniform(2.5, 4.0)),
         "accel": _fmt(rng.uniform(0.8, 1.3)),
         "decel": _fmt(rng.uniform(3.0, 4.0)),
@@ -157,19 +267,33 @@ def _truck_profile(rng: np.random.Generator) -> dict[str, str]:
         "lcKeepRight": _fmt(rng.uniform(1.0, 2.0)),
         "lcAssertive": _fmt(rng.uniform(0.8, 1.5)),
         "lcPushy": "0.000",
-        "lcSublane": "0.500",
         "lcImpatience": _fmt(rng.uniform(0.0, 0.3)),
-        "maxSpeedLat": _fmt(rng.uniform(0.6, 0.9)),
-        "lcAccelLat": "0.600",
     }
+    if regime.road == "motorway":
+        attrs.update(
+            # EU trucks are governed to 90 km/h (25 m/s) and limited to 80 km/h in Germany; highD's
+            # trucks drive 21.4 / 23.7 / 25.5 m/s (p10 / p50 / p90). The governor is the vehicle's
+            # top speed, so a speedFactor above 1 makes every truck drive at its own.
+            # Set 1.2 m/s above highD's speeds: Krauss's dawdling (sigma) costs that much.
+            maxSpeed=_fmt(np.clip(rng.normal(24.8, 1.5), 22.0, 27.0)),
+            speedFactor="1.200",
+            # highD's trucks spend 80 % of the time in the right lane and overtake slower trucks
+            # in the middle one; the twin's keep to the right (97 %) even with these values.
+            lcSpeedGain=_fmt(rng.uniform(0.3, 1.5)),
+            lcKeepRight=_fmt(rng.uniform(0.5, 1.5)),
+        )
+    # Trucks turn slower than cars.
+    attrs.update(_lateral(rng, width, lane_width_m, (0.5, 0.8), (0.2, 0.35)))
+    return attrs
 
 
-def _moto_profile(rng: np.random.Generator) -> dict[str, str]:
+def _moto_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) -> dict[str, str]:
     tau = rng.uniform(0.8, 1.2)
-    return {
+    width = 0.9
+    attrs = {
         "vClass": "motorcycle",
         "length": _fmt(rng.uniform(2.0, 2.4)),
-        "width": "0.90",
+        "width": _fmt(width),
         "minGap": _fmt(rng.uniform(1.0, 2.0)),
         "accel": _fmt(rng.uniform(3.5, 5.0)),
         "decel": _fmt(rng.uniform(5.0, 6.5)),
@@ -183,17 +307,23 @@ def _moto_profile(rng: np.random.Generator) -> dict[str, str]:
         "lcKeepRight": _fmt(rng.uniform(0.1, 0.5)),
         "lcAssertive": _fmt(rng.uniform(2.0, 4.0)),
         "lcPushy": "0.000",
-        "lcSublane": "1.000",
         "lcImpatience": "0.500",
-        "maxSpeedLat": _fmt(rng.uniform(1.2, 1.6)),
-        "lcAccelLat": "1.500",
     }
+    attrs.update(_lateral(rng, width, lane_width_m, (0.8, 1.2), (0.4, 0.7)))
+    return attrs
+
+
+FAMILY_MIX = {"car": "drivers_car", "truck": "drivers_truck", "moto": "drivers_moto"}
+"""Ids of the per-family vTypeDistributions (the motorway inserts trucks in the right lane)."""
 
 
 def driver_profiles(
-    regime: Regime, seed: int, size: PopulationSize = PopulationSize()
+    regime: Regime, seed: int, size: PopulationSize = PopulationSize(), lane_width_m: float = 3.6576
 ) -> list[tuple[str, float, dict[str, str]]]:
-    """Samples the driver profiles: (type id, probability within the mix, vType attributes)."""
+    """Samples the driver profiles: (type id, probability within the mix, vType attributes).
+
+    lane_width_m (m) bounds each profile's offset from the lane centre.
+    """
     rng = np.random.default_rng(seed)
     car_share = 1.0 - regime.truck_share - regime.moto_share
     families = (
@@ -203,11 +333,11 @@ def driver_profiles(
     )
     profiles = []
     for family, count, share, sample in families:
+        if share <= 0:
+            continue
         for k in range(count):
-            attrs = sample(rng)
-            # Every profile keeps to the lane centre when not changing lanes (NGSIM drivers do);
-            # 'arbitrary' would let motorcycles ride the lane lines and flicker between lanes.
-            attrs.update(laneChangeModel="SL2015", carFollowModel="Krauss", latAlignment="center")
+            attrs = sample(rng, regime, lane_width_m)
+            attrs.update(laneChangeModel="SL2015", carFollowModel="Krauss")
             profiles.append((f"{family}_{k}", share / count, attrs))
     return profiles
 
@@ -228,32 +358,59 @@ def demand_factor(regime: Regime, t_s: float) -> float:
     return regime.demand_start + (regime.demand_end - regime.demand_start) * progress
 
 
-def write_routes(regime: Regime, path: Path, seed: int, end_s: float) -> Path:
-    """Writes vehicle types and flows (departures in [0, end_s) s) for one regime; returns path."""
-    root = ET.Element("routes")
-    mix = ET.SubElement(root, "vTypeDistribution", id=DRIVER_MIX)
-    for type_id, probability, attrs in driver_profiles(regime, seed):
-        ET.SubElement(mix, "vType", id=type_id, probability=f"{probability:.6f}", **attrs)
-    for route_id, edges in ROUTES.items():
-        ET.SubElement(root, "route", id=route_id, edges=" ".join(edges))
-
+def _streams(regime: Regime) -> list[tuple[str, str, str, float]]:
+    """(route, vType or distribution, SUMO depart lane, veh/h at factor 1) of every flow."""
+    if regime.road == "motorway":
+        cars = regime.mainline_veh_h * (1.0 - regime.truck_share)
+        # Trucks are inserted in the right lane (SUMO lane 0), where highD's trucks drive; cars
+        # on the least occupied lanes, which the 500 m upstream sorts out before the segment.
+        return [
+            ("motorway", FAMILY_MIX["car"], "free", cars),
+            ("motorway", FAMILY_MIX["truck"], "0", regime.mainline_veh_h * regime.truck_share),
+        ]
     through = 1.0 - regime.exit_share
-    # (route, SUMO depart lane, veh/h at factor 1). 'free' spreads through traffic over the least
-    # occupied lanes; ramp vehicles start on the ramp's only lane.
-    streams: list[tuple[str, str, float]] = [
-        ("main_through", "free", regime.mainline_veh_h * through),
-        ("ramp_through", "0", regime.ramp_veh_h * through),
-        ("ramp_exit", "0", regime.ramp_veh_h * regime.exit_share),
+    # 'free' spreads through traffic over the least occupied lanes; ramp vehicles start on the
+    # ramp's only lane.
+    streams = [
+        ("main_through", DRIVER_MIX, "free", regime.mainline_veh_h * through),
+        ("ramp_through", DRIVER_MIX, "0", regime.ramp_veh_h * through),
+        ("ramp_exit", DRIVER_MIX, "0", regime.ramp_veh_h * regime.exit_share),
     ]
     for lane in EXIT_DEPART_LANES:
         share = regime.mainline_veh_h * regime.exit_share / len(EXIT_DEPART_LANES)
-        streams.append(("main_exit", str(lane), share))
+        streams.append(("main_exit", DRIVER_MIX, str(lane), share))
+    return streams
 
+
+def write_routes(regime: Regime, path: Path, seed: int, end_s: float, layout: NetworkLayout | None = None) -> Path:
+    """Writes vehicle types and flows (departures in [0, end_s) s) for one regime; returns path.
+
+    layout: the network the regime runs on (default: I-80's).
+    """
+    layout = layout or NetworkLayout()
+    root = ET.Element("routes")
+    profiles = driver_profiles(regime, seed, lane_width_m=layout.lane_width_m)
+    if regime.road == "motorway":
+        # One distribution per family, so that each family's flow has its own depart lane.
+        for family, mix_id in FAMILY_MIX.items():
+            members = [(t, pr, at) for t, pr, at in profiles if t.split("_", 1)[0] == family]
+            if members:
+                mix = ET.SubElement(root, "vTypeDistribution", id=mix_id)
+                for type_id, _, attrs in members:
+                    ET.SubElement(mix, "vType", id=type_id, probability=f"{1.0 / len(members):.6f}", **attrs)
+    else:
+        mix = ET.SubElement(root, "vTypeDistribution", id=DRIVER_MIX)
+        for type_id, probability, attrs in profiles:
+            ET.SubElement(mix, "vType", id=type_id, probability=f"{probability:.6f}", **attrs)
+    for route_id, edges in layout.routes.items():
+        ET.SubElement(root, "route", id=route_id, edges=" ".join(edges))
+
+    streams = _streams(regime)
     n_slices = max(1, int(np.ceil(end_s / SLICE_S)))
     for k in range(n_slices):
         begin, end = k * SLICE_S, min((k + 1) * SLICE_S, end_s)
         factor = demand_factor(regime, 0.5 * (begin + end))
-        for n, (route_id, depart_lane, veh_h) in enumerate(streams):
+        for n, (route_id, type_id, depart_lane, veh_h) in enumerate(streams):
             rate = veh_h * factor / 3600.0  # veh/s
             if rate <= 0:
                 continue
@@ -261,7 +418,7 @@ def write_routes(regime: Regime, path: Path, seed: int, end_s: float) -> Path:
                 root,
                 "flow",
                 id=f"{route_id}.{k}.{n}",
-                type=DRIVER_MIX,
+                type=type_id,
                 route=route_id,
                 begin=_fmt(begin),
                 end=_fmt(end),

@@ -22,6 +22,14 @@ from the study segment's entry, growing in the direction of travel.
   when demand exceeds it the queue spills back through the segment. Not a lane drop: SUMO's
   drivers then leave the doomed lanes for strategic reasons and come back for speed gain, over
   and over, a ping-pong that real data does not show.
+
+The second layout (`motorway_layout`, kind "motorway") is a German motorway shaped like the highD
+recordings: one straight carriageway of 3 lanes of 3.75 m, no ramps, 500 m upstream to settle
+and a 900 m study segment (highD sees about 420 m; longer here so that a vehicle at 35 m/s stays
+in view for 25 s and gives whole 10 s windows). Edges: "up" (upstream) then "main".
+
+    y (m): -500                     0                                 900   1000
+           |------- upstream -------|----------- main (recorded) -------|--end--|
 """
 
 from __future__ import annotations
@@ -33,8 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
+from training.synth import tools
+
 LANE_WIDTH_M = 3.6576
 """12 ft, I-80's lane width; the SUMO lanes and the NGSIM reader's markings share it."""
+
+MOTORWAY_LANE_WIDTH_M = 3.75
+"""The standard lane of a German motorway (RAA); highD's markings are 3.6-4.0 m apart."""
 
 # Edge ids, in the order a through vehicle passes them.
 UPSTREAM, RAMP, AUX, MAIN, OFFRAMP, DOWN, BOTTLENECK = "up", "ramp", "aux", "main", "off", "down", "bneck"
@@ -45,13 +58,21 @@ ROUTES: dict[str, tuple[str, ...]] = {
     "ramp_through": (RAMP, AUX, MAIN, DOWN, BOTTLENECK),
     "ramp_exit": (RAMP, AUX, MAIN, OFFRAMP),
 }
-"""Named routes through the network, as edge sequences."""
+"""Named routes through the I-80 network, as edge sequences."""
+
+MOTORWAY_ROUTES: dict[str, tuple[str, ...]] = {"motorway": (UPSTREAM, MAIN)}
+"""The motorway layout's only route."""
 
 
 @dataclass(frozen=True)
 class NetworkLayout:
-    """Geometry and speed limits of the freeway; lengths are metres in the study frame."""
+    """Geometry and speed limits of the freeway; lengths are metres in the study frame.
 
+    kind "i80" is the merge described above; kind "motorway" uses only main_lanes, lane_width_m,
+    upstream_start_m, study_length_m, end_m and speed_limit_ms (see `motorway_layout`).
+    """
+
+    kind: str = "i80"
     main_lanes: int = 6
     lane_width_m: float = LANE_WIDTH_M
     upstream_start_m: float = -250.0  # where vehicles are inserted: 250 m to settle before the gore
@@ -67,9 +88,43 @@ class NetworkLayout:
     offramp_speed_ms: float = 18.0
     bottleneck_speed_ms: float = 29.06  # lowered per regime to set the downstream capacity
 
+    def __post_init__(self) -> None:
+        if self.kind not in ("i80", "motorway"):
+            raise ValueError(f"unknown layout kind {self.kind!r}; known: 'i80', 'motorway'")
+
+    @property
+    def aux_lanes(self) -> int:
+        """Lanes right of the main lanes inside the study segment: I-80's auxiliary lane, or none."""
+        return 1 if self.kind == "i80" else 0
+
+    @property
+    def study_edge(self) -> str:
+        """The edge at the study entry, whose lanes span the recorded road's full width."""
+        return AUX if self.kind == "i80" else MAIN
+
+    @property
+    def routes(self) -> dict[str, tuple[str, ...]]:
+        """The layout's named routes, as edge sequences."""
+        return ROUTES if self.kind == "i80" else MOTORWAY_ROUTES
+
     def as_dict(self) -> dict:
         """The layout as plain JSON-ready values, for the manifest."""
         return asdict(self)
+
+
+def motorway_layout() -> NetworkLayout:
+    """The highD-like motorway: 3 lanes of 3.75 m, 500 m to settle, 900 m recorded."""
+    return NetworkLayout(
+        kind="motorway",
+        main_lanes=3,
+        lane_width_m=MOTORWAY_LANE_WIDTH_M,
+        upstream_start_m=-500.0,  # 15 s at 33 m/s: inserted vehicles reach their lanes and speeds
+        study_length_m=900.0,
+        end_m=1000.0,  # vehicles leave at the end without braking; 100 m keeps the exit out of view
+        # 120 km/h, the limit at highD's locations A (recordings 26-43): cars' desired speeds
+        # scatter around it (demand.py); location B (recording 01) has none.
+        speed_limit_ms=33.33,
+    )
 
 
 @dataclass(frozen=True)
@@ -93,8 +148,8 @@ class BuiltNetwork:
 
     @property
     def road_width_m(self) -> float:
-        """Width from the left edge to the right edge of the auxiliary lane, m."""
-        return (self.layout.main_lanes + 1) * self.layout.lane_width_m
+        """Width from the left edge to the right edge of the study segment's rightmost lane, m."""
+        return (self.layout.main_lanes + self.layout.aux_lanes) * self.layout.lane_width_m
 
 
 def _xml_write(root: ET.Element, path: Path) -> None:
@@ -102,8 +157,36 @@ def _xml_write(root: ET.Element, path: Path) -> None:
     ET.ElementTree(root).write(path, encoding="UTF-8", xml_declaration=True)
 
 
+def _motorway_xml(layout: NetworkLayout, work_dir: Path) -> tuple[Path, Path, Path]:
+    """The motorway's nodes, edges and connections files (see the module docstring); their paths."""
+    nod = ET.Element("nodes")
+    for node_id, x in (("n_up", layout.upstream_start_m), ("n_entry", 0.0), ("n_end", layout.end_m)):
+        ET.SubElement(nod, "node", id=node_id, x=f"{x:.4f}", y="0.0000", type="priority")
+    edg = ET.Element("edges")
+    for edge_id, a, b in ((UPSTREAM, "n_up", "n_entry"), (MAIN, "n_entry", "n_end")):
+        ET.SubElement(
+            edg,
+            "edge",
+            id=edge_id,
+            attrib={"from": a, "to": b},
+            numLanes=str(layout.main_lanes),
+            speed=f"{layout.speed_limit_ms:.3f}",
+            width=f"{layout.lane_width_m:.4f}",
+            spreadType="right",  # as for I-80: y = 0 is the left road edge
+        )
+    con = ET.Element("connections")
+    for i in range(layout.main_lanes):
+        ET.SubElement(con, "connection", attrib={"from": UPSTREAM, "to": MAIN}, fromLane=str(i), toLane=str(i))
+    paths = work_dir / "twin.nod.xml", work_dir / "twin.edg.xml", work_dir / "twin.con.xml"
+    for root, path in zip((nod, edg, con), paths, strict=True):
+        _xml_write(root, path)
+    return paths
+
+
 def _plain_xml(layout: NetworkLayout, work_dir: Path) -> tuple[Path, Path, Path]:
     """Writes the nodes, edges and connections files; returns their paths."""
+    if layout.kind == "motorway":
+        return _motorway_xml(layout, work_dir)
     w = layout.lane_width_m
     n = layout.main_lanes
     # Every edge uses spreadType "right": its lanes lie to the right of the node line, so y = 0 is
@@ -184,7 +267,7 @@ def build_network(work_dir: Path, layout: NetworkLayout | None = None) -> BuiltN
     nod, edg, con = _plain_xml(layout, work_dir)
     net_file = work_dir / "twin.net.xml"
     cmd = [
-        "netconvert",
+        tools.sumo_tool("netconvert"),
         "--node-files", str(nod),
         "--edge-files", str(edg),
         "--connection-files", str(con),
@@ -196,7 +279,7 @@ def build_network(work_dir: Path, layout: NetworkLayout | None = None) -> BuiltN
         "--precision", "4",
         "--no-warnings", "true",
     ]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False, env=tools.tool_env())
     if done.returncode != 0:
         raise RuntimeError(f"netconvert failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
     entry_x, left_y = _measure_frame(net_file, layout)
@@ -206,14 +289,16 @@ def build_network(work_dir: Path, layout: NetworkLayout | None = None) -> BuiltN
 def _measure_frame(net_file: Path, layout: NetworkLayout) -> tuple[float, float]:
     """Reads the built lanes back: the SUMO x of the study entry and the SUMO y of the left edge.
 
-    Checks that the auxiliary edge's lanes are straight, parallel to x and of the intended
-    width, because the NGSIM conversion assumes exactly that.
+    Checks that the study edge's lanes (I-80: the auxiliary edge's) are straight, parallel to x
+    and of the intended width, because the NGSIM conversion assumes exactly that.
     """
     root = ET.parse(net_file).getroot()
-    aux = next(e for e in root.iter("edge") if e.get("id") == AUX)
-    lanes = sorted(aux.iter("lane"), key=lambda lane: int(lane.get("index")))
-    if len(lanes) != layout.main_lanes + 1:
-        raise RuntimeError(f"edge {AUX!r} has {len(lanes)} lanes, expected {layout.main_lanes + 1}")
+    study = layout.study_edge
+    edge = next(e for e in root.iter("edge") if e.get("id") == study)
+    lanes = sorted(edge.iter("lane"), key=lambda lane: int(lane.get("index")))
+    expected = layout.main_lanes + layout.aux_lanes
+    if len(lanes) != expected:
+        raise RuntimeError(f"edge {study!r} has {len(lanes)} lanes, expected {expected}")
     centres = []
     for lane in lanes:
         points = [tuple(map(float, p.split(","))) for p in lane.get("shape").split()]
@@ -227,6 +312,6 @@ def _measure_frame(net_file: Path, layout: NetworkLayout) -> tuple[float, float]
     left_edge = leftmost + 0.5 * layout.lane_width_m
     steps = [b - a for a, b in zip(centres, centres[1:], strict=False)]
     if any(abs(s - layout.lane_width_m) > 1e-2 for s in steps):
-        raise RuntimeError(f"lanes of {AUX!r} are not {layout.lane_width_m} m apart: {centres}")
+        raise RuntimeError(f"lanes of {study!r} are not {layout.lane_width_m} m apart: {centres}")
     # No normalisation, so the study entry lies at SUMO x = 0 by construction.
     return 0.0, left_edge

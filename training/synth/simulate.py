@@ -17,21 +17,19 @@ import numpy as np
 
 from app.core.contract import DT_S
 from app.core.road import current_lane
-from training.data.roads import I80
-from training.data.tracks import Recording, Road, Track
+from training.data.roads import I80, TWIN_MOTORWAY
+from training.data.tracks import MIN_TRACK_STEPS, Recording, Road, Track
+from training.synth import tools
 from training.synth.demand import NGSIM_CLASS_OF_TYPE_PREFIX, Regime, write_routes
-from training.synth.network import BuiltNetwork, NetworkLayout, build_network
+from training.synth.network import BuiltNetwork, NetworkLayout, build_network, motorway_layout
 
-LATERAL_RESOLUTION_M = 0.9144
-"""Sublane width of SL2015 (3 ft): exactly 4 sublanes per 12 ft lane, so sublane borders fall on
-the lane markings. Without a lateral resolution SUMO moves a vehicle a whole lane in one step."""
+SUBLANES_PER_LANE = 4
+"""SL2015's lateral resolution is a quarter lane (I-80: 3 ft; the motorway: 0.9375 m), so sublane
+borders fall on the lane markings. Without one SUMO moves a vehicle a whole lane in one step."""
 
 LANE_CHANGE_DEBOUNCE_STEPS = 10
 """A lane must be held this many steps (1 s) before a move into it counts as a lane change, so
 that a centre wobbling on a marking is not counted as several changes."""
-
-MIN_TRACK_STEPS = 2
-"""Pieces seen for fewer steps are dropped (a single position has no velocity; the reader agrees)."""
 
 _VAR_POSITION = 0x42  # libsumo.constants.VAR_POSITION, kept literal so importing this is cheap
 
@@ -41,30 +39,32 @@ class SumoOptions:
     """Simulation settings shared by every regime."""
 
     step_length_s: float = DT_S
-    lateral_resolution_m: float = LATERAL_RESOLUTION_M
-    # Drivers on US freeways may pass on the right; SUMO's default forbids it (German rules),
-    # which would leave rightward speed-gain changes out of the data.
-    overtake_right: bool = True
+    lateral_resolution_m: float | None = None  # m; None: the layout's lane width / SUBLANES_PER_LANE
+    # Whether drivers may pass on the right is the regime's rule (Regime.overtake_right).
     time_to_teleport_s: float = 180.0
     max_depart_delay_s: float = 60.0  # an insertion backlog past this is dropped, not queued
     # A collision (rare; mostly two sublane manoeuvres touching) is counted, not punished by a
     # teleport, which would cut the track in two and leave a gap in the data.
     collision_action: str = "warn"
 
-    def command(self, built: BuiltNetwork, routes: Path, seed: int, end_s: float) -> list[str]:
-        """The sumo command line for libsumo.start."""
+    def command(
+        self, built: BuiltNetwork, routes: Path, seed: int, end_s: float, overtake_right: bool = True
+    ) -> list[str]:
+        """The sumo command line for libsumo.start (which runs SUMO in this process and ignores the
+        program; traci.start would run it)."""
+        resolution = self.lateral_resolution_m or built.layout.lane_width_m / SUBLANES_PER_LANE
         return [
-            "sumo",
+            tools.sumo_tool("sumo"),
             "--net-file", str(built.net_file),
             "--route-files", str(routes),
             "--begin", "0",
             "--end", f"{end_s:.1f}",
             "--step-length", f"{self.step_length_s}",
-            "--lateral-resolution", f"{self.lateral_resolution_m}",
+            "--lateral-resolution", f"{resolution:.4f}",
             # Ballistic position updates: speed varies linearly within a step, so positions
             # (and the accelerations derived from them downstream) are smooth.
             "--step-method.ballistic", "true",
-            "--lanechange.overtake-right", str(self.overtake_right).lower(),
+            "--lanechange.overtake-right", str(overtake_right).lower(),
             "--time-to-teleport", f"{self.time_to_teleport_s}",
             "--max-depart-delay", f"{self.max_depart_delay_s}",
             "--collision.action", self.collision_action,
@@ -91,12 +91,21 @@ def regime_seed(seed: int, regime_index: int, purpose: int = 0) -> int:
     return int(state) & 0x7FFFFFFF
 
 
+def layout_of(regime: Regime) -> NetworkLayout:
+    """The network a regime runs on: the highD-like motorway, or I-80 with the regime's bottleneck."""
+    if regime.road == "motorway":
+        return motorway_layout()
+    return NetworkLayout(bottleneck_speed_ms=regime.bottleneck_speed_ms)
+
+
 def road_of(layout: NetworkLayout) -> Road:
-    """The twin's road in the NGSIM frame: the reader's I-80, after checking the lanes agree."""
-    markings = tuple(k * layout.lane_width_m for k in range(layout.main_lanes + 2))  # m
-    if len(I80.markings) != len(markings) or not np.allclose(I80.markings, markings, atol=1e-3):
-        raise RuntimeError(f"the twin's lane markings {markings} do not match the reader's I-80 {I80.markings}")
-    return I80
+    """The twin's road in the NGSIM frame: the reader's road for the layout (I-80 or the twin's
+    motorway), after checking the lanes agree."""
+    road = I80 if layout.kind == "i80" else TWIN_MOTORWAY
+    markings = tuple(k * layout.lane_width_m for k in range(layout.main_lanes + layout.aux_lanes + 1))  # m
+    if len(road.markings) != len(markings) or not np.allclose(road.markings, markings, atol=1e-3):
+        raise RuntimeError(f"the twin's lane markings {markings} do not match the reader's {road.name} {road.markings}")
+    return road
 
 
 def lane_changes(lane_id: np.ndarray, debounce_steps: int = LANE_CHANGE_DEBOUNCE_STEPS) -> tuple[int, int]:
@@ -191,7 +200,7 @@ def simulate_regime(
     import libsumo  # heavy, and one simulation per process: imported where it is used
 
     options = options or SumoOptions()
-    layout = layout or NetworkLayout(bottleneck_speed_ms=regime.bottleneck_speed_ms)
+    layout = layout or layout_of(regime)
     work_dir = Path(work_dir)
     t0 = time.perf_counter()
     built = build_network(work_dir, layout)
@@ -199,8 +208,8 @@ def simulate_regime(
     warmup_steps = int(round(regime.warmup_s / options.step_length_s))
     record_steps = int(round(regime.minutes * 60.0 / options.step_length_s))
     end_s = (warmup_steps + record_steps) * options.step_length_s
-    routes = write_routes(regime, work_dir / "twin.rou.xml", regime_seed(seed, regime_index, 1), end_s)
-    libsumo.start(options.command(built, routes, regime_seed(seed, regime_index, 0), end_s))
+    routes = write_routes(regime, work_dir / "twin.rou.xml", regime_seed(seed, regime_index, 1), end_s, layout)
+    libsumo.start(options.command(built, routes, regime_seed(seed, regime_index, 0), end_s, regime.overtake_right))
     try:
         # A context subscription around the segment's centre lets SUMO pick the nearby vehicles in
         # C++; the exact rectangle is cut below. Radius: half the segment's diagonal plus a margin.
