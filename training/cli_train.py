@@ -43,6 +43,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--minutes-per-network", type=float, default=None, help="wall-clock cap per network")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
+    parser.add_argument(
+        "--balance-roads",
+        action="store_true",
+        help="draw each epoch's windows equally from every road (e.g. the twin's I-80 and its motorway)",
+    )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
 
@@ -55,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = {
         key: getattr(args, key) for key in ("max_epochs", "batch_size", "threads") if getattr(args, key) is not None
     }
+    if args.balance_roads:
+        overrides["balance_roads"] = True
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(

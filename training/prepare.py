@@ -24,6 +24,7 @@ class NetworkInputs:
     keep_centre: np.ndarray  # (N,) m, centre of the current lane
     x_dev_true: np.ndarray  # (N, H) m, true future x minus target_centre (eq. 2)
     x_dev_keep_true: np.ndarray  # (N, H) m, true future x minus keep_centre (no-intention ablation)
+    road_index: np.ndarray | None = None  # (N,) int64 road of each window (WindowSet.road_index)
 
     def __len__(self) -> int:
         return int(self.intention.shape[0])
@@ -62,5 +63,6 @@ def network_inputs(windows) -> NetworkInputs:
         y_rel_true=windows.y_fut - out["y0"][:, None],
         x_dev_true=windows.x_fut - out["target_centre"][:, None],
         x_dev_keep_true=windows.x_fut - out["keep_centre"][:, None],
+        road_index=np.asarray(windows.road_index, dtype=np.int64),
         **out,
     )

@@ -48,6 +48,11 @@ class TrainConfig:
     # gives hundreds of thousands of near-identical keep windows, and the 30-minute budget on
     # 2 cores is better spent on more, shorter epochs (more learning-rate and stopping decisions).
     max_windows_per_epoch: int = 40000
+    # Each road (the twin's I-80 and its motorway) gets an equal share of every epoch's draw
+    # rather than a share by its number of windows: the congested I-80 regime, slow vehicles long
+    # in view, gives several times the motorway's windows, and the motorway is what real
+    # motorway drivers look like.
+    balance_roads: bool = False
     threads: int = 2
 
 
@@ -81,10 +86,37 @@ def class_weights(labels: np.ndarray, power: float) -> np.ndarray:
     return weights / weights.mean()
 
 
-def _batches(n: int, batch_size: int, rng: np.random.Generator | None, limit: int | None = None):
-    """Index batches over n rows: shuffled (and at most `limit` rows, a fresh draw each call)
-    when rng is given, in order otherwise."""
-    order = rng.permutation(n)[:limit] if rng is not None else np.arange(n)
+def draw_weights(groups: np.ndarray | None) -> np.ndarray | None:
+    """(N,) sampling weights giving every group (e.g. road) of rows an equal total weight, or None
+    (uniform) when there are no groups."""
+    if groups is None:
+        return None
+    _, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    return 1.0 / counts[inverse]
+
+
+def _draw(n: int, rng: np.random.Generator, limit: int | None, weights: np.ndarray | None) -> np.ndarray:
+    """At most `limit` of n row indices in random order, without replacement; with weights (N,),
+    each row's chance to be drawn in proportion to its weight (Efraimidis and Spirakis' keys:
+    the `limit` largest u ** (1 / w), here as log(u) / w, in O(n))."""
+    if weights is None:
+        return rng.permutation(n)[:limit]
+    keys = np.log(rng.random(n)) / weights
+    k = n if limit is None else min(limit, n)
+    chosen = np.argpartition(-keys, k - 1)[:k] if k < n else np.arange(n)
+    return chosen[rng.permutation(chosen.size)]
+
+
+def _batches(
+    n: int,
+    batch_size: int,
+    rng: np.random.Generator | None,
+    limit: int | None = None,
+    weights: np.ndarray | None = None,
+):
+    """Index batches over n rows: a fresh random draw of at most `limit` rows (by `weights`, see
+    _draw) when rng is given, all rows in order otherwise."""
+    order = _draw(n, rng, limit, weights) if rng is not None else np.arange(n)
     for start in range(0, order.size, batch_size):
         yield order[start : start + batch_size]
 
@@ -97,8 +129,12 @@ def _fit(
     n_val: int,
     config: TrainConfig,
     log: EpochLog,
+    weights: np.ndarray | None = None,
 ) -> dict:
-    """Generic loop: Adadelta, plateau schedule, early stopping, best state restored."""
+    """Generic loop: Adadelta, plateau schedule, early stopping, best state restored.
+
+    weights: (n_train,) sampling weights of the training rows in each epoch's draw (None: uniform).
+    """
     rng = np.random.default_rng(config.seed)
     optimiser = torch.optim.Adadelta(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -110,7 +146,7 @@ def _fit(
         model.train()
         total, seen = 0.0, 0
         bar = tqdm(
-            list(_batches(n_train, config.batch_size, rng, config.max_windows_per_epoch)),
+            list(_batches(n_train, config.batch_size, rng, config.max_windows_per_epoch, weights)),
             desc=f"{label} epoch {epoch + 1}",
             leave=False,
         )
@@ -169,7 +205,8 @@ def train_intention(train: NetworkInputs, val: NetworkInputs, config: TrainConfi
         features, labels = data[split]
         return criterion(model.logits(features[idx]), labels[idx])
 
-    summary = _fit("intention", model, loss_fn, len(train), len(val), config, log)
+    draw = draw_weights(train.road_index) if config.balance_roads else None
+    summary = _fit("intention", model, loss_fn, len(train), len(val), config, log, draw)
     summary["class_weights"] = weights.tolist()
     return model, summary
 
@@ -212,7 +249,8 @@ def train_trajectory(
         lat = torch.mean((out[..., 1] - x_dev) ** 2)
         return lon + config.lateral_loss_weight * lat
 
-    summary = _fit(label, model, loss_fn, len(train), len(val), config, log)
+    draw = draw_weights(train.road_index) if config.balance_roads else None
+    summary = _fit(label, model, loss_fn, len(train), len(val), config, log, draw)
     summary["output_scale"] = model.output_scale.tolist()
     return model, summary
 

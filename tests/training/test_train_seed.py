@@ -10,7 +10,7 @@ import torch
 
 from app.core.contract import HISTORY_STEPS, HORIZON_STEPS
 from training.prepare import NetworkInputs
-from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
+from training.train import EpochLog, TrainConfig, _draw, draw_weights, train_intention, train_trajectory
 
 
 def _inputs(n: int, rng: np.random.Generator) -> NetworkInputs:
@@ -45,3 +45,17 @@ def test_the_same_seed_trains_the_same_network(train):
     assert first.keys() == again.keys()
     assert all(torch.equal(first[k], again[k]) for k in first)
     assert not all(torch.equal(first[k], other[k]) for k in first)
+
+
+def test_balanced_draws_give_every_road_an_equal_share():
+    roads = np.array([0] * 900 + [1] * 100)
+    weights = draw_weights(roads)
+    rng = np.random.default_rng(0)
+    # Draws small against the smaller road, so that drawing without replacement barely matters.
+    drawn = np.concatenate([_draw(roads.size, rng, 10, weights) for _ in range(1000)])
+    share_of_small_road = np.mean(roads[drawn] == 1)
+    assert 0.46 < share_of_small_road < 0.54  # uniform draws would give 0.10
+    one = _draw(roads.size, rng, 100, weights)
+    assert one.size == 100 and np.unique(one).size == 100  # without replacement
+    assert draw_weights(None) is None
+    assert np.array_equal(np.sort(_draw(10, rng, None, draw_weights(np.zeros(10)))), np.arange(10))
