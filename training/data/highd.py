@@ -41,7 +41,7 @@ first_frame is the first grid point at or after its first source frame.
   same C1 Hermite scheme, with slopes estimated instead of recorded.
 - frameRate > 10 Hz (the originals: 25 Hz): anti-aliased. Positions and velocities are first
   low-passed over the source samples by a symmetric FIR, a Hann-windowed sinc with cutoff
-  LOW_PASS_CUTOFF_HZ and half-length LOW_PASS_HALF_WIDTH_S (21 taps at 25 Hz: gain 0.9999 at
+  resample.LOW_PASS_CUTOFF_HZ and half-length LOW_PASS_HALF_WIDTH_S (21 taps at 25 Hz: gain 0.9999 at
   0.5 Hz, 0.99 at 1 Hz, below 0.007 from 5 Hz up, so nothing that would alias at 10 Hz survives).
   Past a track's ends the samples are continued by the least-squares line through its last 0.4 s,
   exact for constant speed; so within 0.4 s of an end the filter is only nearly right: at the end
@@ -79,6 +79,7 @@ import numpy as np
 
 from app.core.contract import DT_S
 from app.core.road import RoadGeometryError, current_lane, validate_markings
+from training.data.resample import grid, hermite, low_pass, low_pass_kernel, slopes
 from training.data.tracks import MIN_TRACK_STEPS, Recording, Road, Track
 
 logger = logging.getLogger(__name__)
@@ -92,12 +93,6 @@ DIRECTIONS: dict[int, str] = {1: "upper", 2: "lower"}
 CLASSES: dict[str, int] = {"motorcycle": 1, "car": 2, "truck": 3}
 """highD class (any case) -> NGSIM v_class. highD itself has only Car and Truck."""
 
-
-LOW_PASS_CUTOFF_HZ = 3.0
-"""Cutoff of the anti-aliasing FIR applied before decimating to 10 Hz (Nyquist 5 Hz)."""
-
-LOW_PASS_HALF_WIDTH_S = 0.4
-"""Half-length of that FIR: long enough that its stopband starts below 5 Hz."""
 
 _TRACKS_COLUMNS = ("frame", "id", "x", "y", "width", "height")
 _TRACKS_OPTIONAL = ("xVelocity", "yVelocity", "laneId")
@@ -125,9 +120,6 @@ _TRACKS_RULES: dict[str, str] = {
 }
 _MAX_EXACT_INT = 2.0**53  # larger floats are no longer exact integers
 
-# Grid points within this many 0.1 s frames of a track's ends count as inside it: 5 / 5 / 0.1 is
-# 2.0000000000000004 in floating point, and that grid point must not be lost.
-_GRID_EPS = 1e-6
 
 _FILE_NAME = re.compile(r"^(\d+)_(recordingMeta|tracksMeta|tracks)\.csv(\.gz)?$", re.ASCII)
 _TRACKS_NAME = re.compile(r"^(\d+)_tracks\.csv(\.gz)?$", re.ASCII)
@@ -609,7 +601,7 @@ def _build(
     v = table.values
     rate = meta.frame_rate
     frame = v["frame"]
-    first_k, n_out = _grid(frame[starts], frame[starts + counts - 1], rate)
+    first_k, n_out = grid(frame[starts], frame[starts + counts - 1], rate)
     keep = n_out >= MIN_TRACK_STEPS
     dropped = int((~keep).sum())
     if dropped:
@@ -629,15 +621,15 @@ def _build(
     else:
         velocity_x = velocity_y = None
     if rate > 1.0 / DT_S:
-        kernel = _low_pass_kernel(rate)
-        centre_x = _low_pass(centre_x, starts_kept, counts_kept, kernel)
-        centre_y = _low_pass(centre_y, starts_kept, counts_kept, kernel)
+        kernel = low_pass_kernel(rate)
+        centre_x = low_pass(centre_x, starts_kept, counts_kept, kernel)
+        centre_y = low_pass(centre_y, starts_kept, counts_kept, kernel)
         if velocity_x is not None:
-            velocity_x = _low_pass(velocity_x, starts_kept, counts_kept, kernel)
-            velocity_y = _low_pass(velocity_y, starts_kept, counts_kept, kernel)
+            velocity_x = low_pass(velocity_x, starts_kept, counts_kept, kernel)
+            velocity_y = low_pass(velocity_y, starts_kept, counts_kept, kernel)
     if velocity_x is None:
-        velocity_x = _slopes(centre_x, starts_kept, counts_kept, h)
-        velocity_y = _slopes(centre_y, starts_kept, counts_kept, h)
+        velocity_x = slopes(centre_x, starts_kept, counts_kept, h)
+        velocity_y = slopes(centre_y, starts_kept, counts_kept, h)
 
     # Where each output sample falls: u is its fractional source index within its track.
     first_k, n_out = first_k[keep], n_out[keep]
@@ -649,8 +641,8 @@ def _build(
     i = np.minimum(np.floor(u).astype(np.int64), counts_kept[track] - 2)
     s = u - i
     base = starts_kept[track] + i
-    image_x = _hermite(centre_x, velocity_x, base, s, h)  # (Q,) m
-    image_y = _hermite(centre_y, velocity_y, base, s, h)  # (Q,) m
+    image_x = hermite(centre_x, velocity_x, base, s, h)  # (Q,) m
+    image_y = hermite(centre_y, velocity_y, base, s, h)  # (Q,) m
     nearest = starts_kept[track] + np.minimum(np.floor(u + 0.5).astype(np.int64), counts_kept[track] - 1)
     lane_src = v["laneId"][rows][nearest].astype(np.int64) if "laneId" in v else None
 
@@ -696,96 +688,6 @@ def _build(
 def _rounded(markings: np.ndarray) -> tuple[float, ...]:
     """Markings rounded to the micrometre, so that 24.96 - 21.0 reads 3.96, not 3.9600000000000009."""
     return tuple(round(float(m), 6) for m in markings)
-
-
-def _grid(first: np.ndarray, last: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per track, from its first and last source frames: the first 10 Hz frame at or after its
-    start, and how many 10 Hz frames lie inside its span (may be 0)."""
-    per_frame = 1.0 / (rate * DT_S)  # 10 Hz frames per source frame
-    k0 = np.ceil(first * per_frame - _GRID_EPS).astype(np.int64)
-    k1 = np.floor(last * per_frame + _GRID_EPS).astype(np.int64)
-    return k0, np.maximum(k1 - k0 + 1, 0)
-
-
-def _hermite(p: np.ndarray, m: np.ndarray, i: np.ndarray, s: np.ndarray, h: float) -> np.ndarray:
-    """Cubic Hermite between samples i and i + 1 of p (values) and m (slopes per s), at fraction s."""
-    s2 = s * s
-    s3 = s2 * s
-    return (
-        (2 * s3 - 3 * s2 + 1) * p[i]
-        + (s3 - 2 * s2 + s) * h * m[i]
-        + (3 * s2 - 2 * s3) * p[i + 1]
-        + (s3 - s2) * h * m[i + 1]
-    )
-
-
-def _slopes(p: np.ndarray, starts: np.ndarray, counts: np.ndarray, h: float) -> np.ndarray:
-    """Finite-difference slopes (N,) of each track's samples p spaced h apart: central inside,
-    second-order one-sided at the ends (first-order for a 2-sample track). Every count >= 2."""
-    slope = np.empty_like(p)
-    slope[1:-1] = (p[2:] - p[:-2]) / (2 * h)
-    ends = starts + counts - 1
-    two = counts == 2
-    s, e = starts[two], ends[two]
-    slope[s] = slope[e] = (p[e] - p[s]) / h
-    s, e = starts[~two], ends[~two]
-    slope[s] = (-3 * p[s] + 4 * p[s + 1] - p[s + 2]) / (2 * h)
-    slope[e] = (3 * p[e] - 4 * p[e - 1] + p[e - 2]) / (2 * h)
-    return slope
-
-
-def _low_pass_kernel(rate: float) -> np.ndarray:
-    """The anti-aliasing FIR (2M + 1,) at rate Hz: a Hann-windowed sinc summing to 1."""
-    half = int(np.floor(LOW_PASS_HALF_WIDTH_S * rate + 1e-9))
-    t = np.arange(-half, half + 1) / rate  # s
-    w = np.sinc(2 * LOW_PASS_CUTOFF_HZ * t) * 0.5 * (1 + np.cos(np.pi * t / LOW_PASS_HALF_WIDTH_S))
-    return w / w.sum()
-
-
-def _low_pass(p: np.ndarray, starts: np.ndarray, counts: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """p (N,) filtered by kernel within each track, continued past each end by the least-squares
-    line through the track's samples within the kernel's half-length of that end.
-
-    The line keeps constant-speed motion (and, for velocities, constant acceleration) exact. Both
-    simpler continuations do worse at the end sample: repeating it or reflecting about it leaves
-    that sample's own noise in full (it is a fixed point of the filter), a line damps it.
-    """
-    n = np.repeat(counts, counts)  # (N,) length of each row's track
-    first = np.repeat(starts, counts)  # (N,) first row of each row's track
-    j = np.arange(p.size) - first  # (N,) index within the track
-    half = kernel.size // 2
-    head, head_slope, tail, tail_slope = (np.repeat(v, counts) for v in _end_lines(p, starts, counts, half + 1))
-    out = np.zeros_like(p)
-    for offset, weight in zip(range(-half, half + 1), kernel.tolist(), strict=True):
-        r = j + offset  # index within the track of the sample this tap weighs
-        beyond = r - (n - 1)
-        inside = p[first + np.clip(r, 0, n - 1)]
-        value = np.where(r < 0, head + head_slope * r, np.where(beyond > 0, tail + tail_slope * beyond, inside))
-        out += weight * value
-    return out
-
-
-def _end_lines(
-    p: np.ndarray, starts: np.ndarray, counts: np.ndarray, k: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per track, the least-squares line through its first (and its last) min(k, count) samples:
-    its value at the first (last) sample and its slope per sample, forwards in time."""
-    head, head_slope = np.zeros(starts.size), np.zeros(starts.size)
-    tail, tail_slope = np.zeros(starts.size), np.zeros(starts.size)
-    ends = starts + counts - 1
-    size = np.minimum(counts, k)
-    for m in np.unique(size).tolist():
-        mine = size == m
-        i = np.arange(m, dtype=np.float64)  # steps from the end sample, inwards
-        centred = i - i.mean()
-        spread = float((centred**2).sum())
-        forward = p[starts[mine, None] + np.arange(m)]  # (tracks, m)
-        backward = p[ends[mine, None] - np.arange(m)]
-        for values, at, slope, sign in ((forward, head, head_slope, 1.0), (backward, tail, tail_slope, -1.0)):
-            b = values @ centred / spread if spread > 0 else np.zeros(values.shape[0])
-            at[mine] = values.mean(axis=1) - b * i.mean()
-            slope[mine] = sign * b
-    return head, head_slope, tail, tail_slope
 
 
 def _lanes(
