@@ -34,6 +34,10 @@ OPTIONAL_MODULES: frozenset[str] = frozenset(
 """Top-level modules of the `train` extra's packages (pyproject.toml; eclipse-sumo's is `sumo`). A
 subcommand whose import misses one of them is left out: that part is not installed here."""
 
+OPTIONAL_PACKAGES: frozenset[str] = frozenset({"training", "benchmarks"})
+"""The project's own packages that an install may leave out whole (the serving image has app/ alone).
+Only the package itself missing counts; a missing module inside it is a bug and is raised."""
+
 EXPECTED_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError)
 """What a subcommand raises for bad input or a broken set-up, with a message that says which and
 why: OSError covers missing files and tools (training.synth.tools.MissingToolError is a
@@ -49,8 +53,9 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if (exc.name or "").partition(".")[0] in OPTIONAL_MODULES:
-                continue  # that part of the project is not installed here (no train extra)
+            missing = exc.name or ""
+            if missing.partition(".")[0] in OPTIONAL_MODULES or missing in OPTIONAL_PACKAGES:
+                continue  # that part of the project is not installed here (no train extra, no training/)
             raise  # a module of the project itself, or a dependency every install has: a bug
         modules[name] = module
         module.configure(sub.add_parser(name, help=help_text, description=help_text))

@@ -112,6 +112,16 @@ def test_a_subcommand_whose_extra_is_not_installed_is_left_out(module_dir, monke
     assert "needs-extra" not in modules and "serve" in modules
 
 
+def test_an_install_without_the_training_package_serves_alone(module_dir, monkeypatch):
+    # The serving image installs app/ alone: every training subcommand's package is missing whole.
+    (module_dir / "no_training_cmd.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'training'\", name='training')\n"
+    )
+    monkeypatch.setitem(cli.SUBCOMMANDS, "train-like", ("no_training_cmd", "needs training/"))
+    parser, modules = cli.build_parser()
+    assert "train-like" not in modules and "serve" in modules
+
+
 def test_a_broken_internal_import_is_an_error_not_a_missing_subcommand(module_dir, monkeypatch):
     (module_dir / "broken_cmd.py").write_text("import training.data.no_such_module\n")
     monkeypatch.setitem(cli.SUBCOMMANDS, "broken", ("broken_cmd", "imports a module that does not exist"))
