@@ -4,17 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from training.data.sources import DATA_HELP
+from training.data.sources import add_data_option
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, help="model directory (with manifest.json)")
-    parser.add_argument(
-        "--data",
-        nargs="+",
-        required=True,
-        help=DATA_HELP,
-    )
+    add_data_option(parser)
     parser.add_argument("--out", required=True, help="directory for metrics.json, report.md and the plots")
     parser.add_argument(
         "--split",

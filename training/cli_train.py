@@ -5,16 +5,11 @@ from __future__ import annotations
 
 import argparse
 
-from training.data.sources import DATA_HELP
+from training.data.sources import add_data_option
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data",
-        nargs="+",
-        required=True,
-        help=DATA_HELP,
-    )
+    add_data_option(parser)
     parser.add_argument(
         "--out",
         default=None,
@@ -55,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from training.model_dir import choose_out_dir, code_revision
     from training.pipeline import train_and_export
 
-    out_dir = choose_out_dir(args.out, args.force, args.allow_dirty, code_revision())
+    revision = code_revision()
+    out_dir = choose_out_dir(args.out, args.force, args.allow_dirty, revision)
 
     overrides = {
         key: getattr(args, key) for key in ("max_epochs", "batch_size", "threads") if getattr(args, key) is not None
@@ -67,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     train_and_export(
         data=args.data,
         out_dir=out_dir,
+        revision=revision,
         road=args.road,
         seed=args.seed,
         anticipation_s=args.anticipation_s,

@@ -21,7 +21,7 @@ from training.data.windows import WindowConfig, WindowSet
 from training.datasets import SPLIT_FRACTIONS, describe_data, load_splits
 from training.evaluate import evaluate, write_metrics
 from training.export import update_manifest, write_model_dir
-from training.model_dir import code_revision
+from training.model_dir import Revision, code_revision
 from training.prepare import network_inputs
 from training.report import render, write_report
 from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
@@ -58,6 +58,7 @@ def train_and_export(
     evaluate: bool = True,
     command: str = "",
     fixed_label_lead: bool = False,
+    revision: Revision | None = None,
 ) -> Path:
     """Trains the intention and trajectory networks and the no-intention ablation on the
     training vehicles of `data`, exports them into out_dir, and evaluates on the test vehicles.
@@ -66,7 +67,7 @@ def train_and_export(
     change from anticipation_s before its crossing, not from its manoeuvre's start."""
     started = time.monotonic()
     out_dir = Path(out_dir)
-    revision = code_revision()
+    revision = revision or code_revision()  # the caller's, if it already asked git (cli_train does)
     window_options: dict = {"label_from_manoeuvre_start": not fixed_label_lead}
     if anticipation_s is not None:
         window_options["anticipation_s"] = anticipation_s

@@ -17,18 +17,12 @@ import sys
 from pathlib import Path
 
 from training.data.files import write_atomic
-from training.data.sources import DATA_HELP
+from training.data.sources import add_data_option
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Declares the subcommand's options (argparse only: importing this module is cheap)."""
-    parser.add_argument(
-        "--data",
-        nargs="+",
-        required=True,
-        metavar="PATH",
-        help=DATA_HELP,
-    )
+    add_data_option(parser)
     parser.add_argument("--road", default=None, help="i80 or us101 (default: guessed from each file's name)")
     parser.add_argument(
         "--anticipation-s",

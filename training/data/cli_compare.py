@@ -20,20 +20,14 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from training.data.files import write_atomic
-from training.data.sources import DATA_HELP
+from training.data.sources import add_data_option
 
 DEFAULT_NAMES = ("data", "against")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Declares the subcommand's options (argparse only: importing this module is cheap)."""
-    parser.add_argument(
-        "--data",
-        nargs="+",
-        required=True,
-        metavar="PATH",
-        help=DATA_HELP,
-    )
+    add_data_option(parser)
     parser.add_argument("--against", nargs="+", default=None, metavar="PATH", help="a second set to compare with")
     parser.add_argument(
         "--names",

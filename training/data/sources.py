@@ -14,13 +14,18 @@ Anything else is an NGSIM file, and the NGSIM reader says what is wrong with it.
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
 
 from training.data.tracks import Recording, Road
 
 DATA_HELP = "NGSIM trajectory files, highD recordings (DIR/NN or one of its files) or directories of them"
-"""The --data help of every subcommand that reads recordings (this module imports cheaply)."""
+
+
+def add_data_option(parser: argparse.ArgumentParser) -> None:
+    """The --data option of every subcommand that reads recordings (this module imports cheaply)."""
+    parser.add_argument("--data", nargs="+", required=True, metavar="PATH", help=DATA_HELP)
 
 
 def expand(paths: list[str]) -> list[str]:
