@@ -43,6 +43,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="draw each epoch's windows equally from every road (e.g. the twin's I-80 and its motorway)",
     )
+    parser.add_argument(
+        "--velocity-skip",
+        action="store_true",
+        help="the trajectory networks predict lateral motion relative to constant velocity, not to the last position",
+    )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
 
@@ -56,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = {
         key: getattr(args, key) for key in ("max_epochs", "batch_size", "threads") if getattr(args, key) is not None
     }
-    if args.balance_roads:
-        overrides["balance_roads"] = True
+    for flag in ("balance_roads", "velocity_skip"):
+        if getattr(args, flag):
+            overrides[flag] = True
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(

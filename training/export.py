@@ -139,7 +139,12 @@ def load_pytorch_networks(model_dir: str | Path) -> dict[str, torch.nn.Module]:
     zeros, ones = np.zeros(contract.N_FEATURES), np.ones(contract.N_FEATURES)
     modules = {}
     for role, state in states.items():
-        module = IntentionNet(zeros, ones) if role == "intention" else TrajectoryNet(zeros, ones, np.ones(2))
+        if role == "intention":
+            module = IntentionNet(zeros, ones)
+        else:
+            module = TrajectoryNet(zeros, ones, np.ones(2))
+            # Models saved before the velocity skip existed used the position-only skip.
+            state.setdefault("lateral_skip_time_s", module.lateral_skip_time_s.clone())
         module.load_state_dict(state)
         modules[role] = module.eval()
     return modules

@@ -24,9 +24,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, X_DEV
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, X_DEV, X_DEV_DOT
 from app.core.kinematics import longitudinal_integration
-from training.models import IntentionNet, TrajectoryNet
+from training.models import IntentionNet, TrajectoryNet, skip_times
 from training.prepare import NetworkInputs
 
 
@@ -53,6 +53,9 @@ class TrainConfig:
     # in view, gives several times the motorway's windows, and the motorway is what real
     # motorway drivers look like.
     balance_roads: bool = False
+    # The trajectory networks' lateral skip: constant velocity (x_dev_last + x_dev_dot_last * t)
+    # rather than the last position alone (see training.models.TrajectoryNet).
+    velocity_skip: bool = False
     threads: int = 2
 
 
@@ -229,10 +232,12 @@ def train_trajectory(
     )
     features_train, x_dev_train = pick(train)
     mean, std = feature_statistics(features_train)
-    last_x_dev = features_train[:, -1, X_DEV].astype(np.float64)
-    x_scale = float(np.std(x_dev_train[:, -1] - last_x_dev))
+    # The dense layer's lateral outputs are scaled to the spread of what is left after the skip.
+    skip_end = features_train[:, -1, X_DEV].astype(np.float64)
+    skip_end = skip_end + features_train[:, -1, X_DEV_DOT] * skip_times(config.velocity_skip)[-1]
+    x_scale = float(np.std(x_dev_train[:, -1] - skip_end))
     torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
-    model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]))
+    model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]), velocity_skip=config.velocity_skip)
     time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
     time_t = torch.tensor(time_s, dtype=torch.float32)  # a copy: the core's arrays are read-only
     K_t = torch.tensor(K, dtype=torch.float32)

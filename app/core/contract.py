@@ -37,6 +37,8 @@ FEATURE_NAMES: tuple[str, ...] = (
 N_FEATURES = len(FEATURE_NAMES)
 X_DEV = FEATURE_NAMES.index("x_dev")
 """Index of the one feature that depends on the target lane."""
+X_DEV_DOT = FEATURE_NAMES.index("x_dev_dot")
+"""Index of the lateral speed (m/s) as the networks see it."""
 
 TRAJECTORY_OUTPUTS: tuple[str, ...] = ("a_y", "x_dev")
 """Per future step the trajectory network predicts a_y (m/s^2) and x_dev (m), in this order."""

@@ -317,6 +317,32 @@ def test_lateral_jitter_is_the_rms_around_the_moving_average():
     assert s["keep_offset"]["p90_m"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_longitudinal_acceleration_size_and_persistence():
+    # Speed swinging as 25 + A sin(2 pi t / P): a_y = A w cos(w t), whose correlation with itself
+    # L seconds later is cos(w L) (the smoothing filters both alike), and whose size |a_y| has the
+    # median of |cos| over a uniform phase, cos(pi / 4), times A w.
+    period_s, amplitude_mps = 12.0, 1.5
+    w = 2 * np.pi / period_s
+    t = np.arange(6000) * DT_S  # 50 periods: the ends barely weigh
+    y = 25.0 * t - amplitude_mps / w * np.cos(w * t)
+    tracks = [
+        Track(k + 1, 100, np.full(t.shape, centre(1)), y + 100.0 * k, np.zeros(t.shape, dtype=np.int64))
+        for k in range(2)
+    ]
+    accel = stats(tracks)["longitudinal_accel"]
+    assert accel["persistence_1s"] == pytest.approx(math.cos(w * 1.0), abs=0.01)
+    assert accel["persistence_3s"] == pytest.approx(math.cos(w * 3.0), abs=0.01)  # a quarter period: 0
+    assert accel["p50_mps2"] == pytest.approx(amplitude_mps * w * math.cos(math.pi / 4), rel=0.02)
+
+
+def test_acceleration_of_standing_vehicles_is_left_out():
+    t = np.arange(300) * DT_S
+    standing = Track(1, 100, np.full(t.shape, centre(1)), 0.5 * t, np.zeros(t.shape, dtype=np.int64))
+    accel = stats([standing])["longitudinal_accel"]
+    assert accel["steps"] == 0
+    assert accel["p50_mps2"] is None and accel["persistence_1s"] is None
+
+
 def test_config_rejects_even_windows():
     with pytest.raises(ValueError, match="smooth_steps"):
         StatsConfig(smooth_steps=4)

@@ -75,6 +75,11 @@ track's (T - 1) * 0.1 s), vehicle-km (sum of each track's y[-1] - y[0]).
    lane change's crossing step or within keep_run_margin_s = 1 s of its lateral-motion run
    (item 2, censored runs included): slow changes move for longer than 3 s on either side.
 9. Speed (m/s): p10 / p50 / p90 and mean of v_y over all steps (a time-weighted distribution).
+10. Longitudinal acceleration (m/s^2): a_y, the centred difference of v_y smoothed by the same
+    moving average (as a_x), on steps not nearly standing (item 5). |a_y| p50 / p90, and its
+    persistence: the Pearson correlation of a_y at a step with a_y accel_lags_s = 1 s and 3 s
+    later on the same track (both steps not standing). Drivers who hold an acceleration for
+    seconds make constant acceleration a good predictor; a correlation near 0 makes it a bad one.
 
 Speed: everything is computed on one flat array of all steps (moving averages by cumulative
 sums, runs by comparing neighbours); only the lane-change detector and the per-event runs loop in
@@ -120,6 +125,7 @@ class StatsConfig:
     keep_run_margin_s: float = 1.0  # nor this close to a change's lateral-motion run
     jitter_window_steps: int = 25  # centred moving average the jitter is measured around (2.5 s)
     jitter_min_steps: int = 50  # keeping steps a track needs to get a jitter value (5 s)
+    accel_lags_s: tuple[float, ...] = (1.0, 3.0)  # lags of the acceleration's persistence
     labels: LabelConfig = field(default_factory=LabelConfig)
 
     def __post_init__(self) -> None:
@@ -149,6 +155,7 @@ class Steps:
     vx: np.ndarray  # m/s
     vy: np.ndarray  # m/s
     ax: np.ndarray  # m/s^2
+    ay: np.ndarray  # m/s^2
     lane: np.ndarray  # int, current lane of xs (0 leftmost)
     lane_count: np.ndarray  # int, lanes of the step's road
     centre: np.ndarray  # m, centre of the current lane
@@ -228,6 +235,7 @@ def build_steps(recordings: Sequence[Recording], config: StatsConfig | None = No
     vx = centred_difference(xs, offsets)
     vy = centred_difference(ys, offsets)
     ax = centred_difference(moving_average(vx, offsets, config.smooth_steps), offsets)
+    ay = centred_difference(moving_average(vy, offsets, config.smooth_steps), offsets)
     x_label = moving_average(x, offsets, config.labels.smooth_steps)  # as the lane-change detector
     lane = np.zeros(x.shape[0], dtype=np.int64)
     lane_count = np.zeros(x.shape[0], dtype=np.int64)
@@ -257,6 +265,7 @@ def build_steps(recordings: Sequence[Recording], config: StatsConfig | None = No
         vx=vx,
         vy=vy,
         ax=ax,
+        ay=ay,
         lane=lane,
         lane_count=lane_count,
         centre=centre,
@@ -415,6 +424,20 @@ def abandoned_manoeuvres(steps: Steps, crossing: np.ndarray, direction: np.ndarr
     return counts
 
 
+def acceleration_persistence(steps: Steps, moving: np.ndarray, lag_s: float) -> float | None:
+    """Pearson correlation of a_y at a step and lag_s later on the same track, over the pairs
+    whose two steps are both `moving` (N,) bool (item 10); None with fewer than 2 pairs or when
+    a_y does not vary (vehicles holding their speed: no correlation to speak of)."""
+    lag = _steps(lag_s)
+    i = np.flatnonzero(moving)
+    i = i[i + lag <= steps.last[i]]
+    i = i[moving[i + lag]]
+    now, later = steps.ay[i], steps.ay[i + lag]
+    if i.size < 2 or np.std(now) < 1e-9 or np.std(later) < 1e-9:
+        return None
+    return float(np.corrcoef(now, later)[0, 1])
+
+
 def lateral_jitter(steps: Steps, keeping: np.ndarray, config: StatsConfig) -> tuple[np.ndarray, float | None]:
     """(per-track RMS (K,) m of x around its moving average on keeping steps, pooled RMS): item 7."""
     n = len(steps)
@@ -494,6 +517,14 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
     jitter, jitter_pooled = lateral_jitter(steps, keeping, config)
     offset = np.abs(steps.xs[keeping] - steps.centre[keeping])
 
+    # 10. Longitudinal acceleration.
+    rolling = ~standing
+    summary_accel = {
+        "steps": int(rolling.sum()),
+        **_percentiles(np.abs(steps.ay[rolling]), (50, 90), "mps2"),
+        **{f"persistence_{lag:g}s": acceleration_persistence(steps, rolling, lag) for lag in config.accel_lags_s},
+    }
+
     summary = {
         "counts": {
             "recordings": len(recordings),
@@ -552,6 +583,7 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
             **_percentiles(steps.vy, (10, 50, 90), "mps"),
             "mean_mps": float(steps.vy.mean()) if n else None,
         },
+        "longitudinal_accel": summary_accel,
     }
     distributions = {
         "lane_change_duration_s": motion.duration_s[measured],
@@ -614,6 +646,10 @@ ROWS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("speed p50 (m/s)", ("speed", "p50_mps"), "{:.2f}"),
     ("speed p90 (m/s)", ("speed", "p90_mps"), "{:.2f}"),
     ("speed mean (m/s)", ("speed", "mean_mps"), "{:.2f}"),
+    ("|a_y| p50 (m/s2), not standing", ("longitudinal_accel", "p50_mps2"), "{:.3f}"),
+    ("|a_y| p90 (m/s2)", ("longitudinal_accel", "p90_mps2"), "{:.3f}"),
+    ("a_y persistence, 1 s", ("longitudinal_accel", "persistence_1s"), "{:.2f}"),
+    ("a_y persistence, 3 s", ("longitudinal_accel", "persistence_3s"), "{:.2f}"),
 )
 """The printed table: label, path into a summary, format."""
 

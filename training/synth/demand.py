@@ -54,6 +54,8 @@ class Regime:
     road: str = "i80"  # the network: "i80" (network.NetworkLayout) or "motorway" (network.motorway_layout)
     # US drivers pass on either side; German law forbids passing on the right (SUMO's default).
     overtake_right: bool = True
+    # SUMO's car-following model: "Krauss" (dawdling drivers: stop-and-go, I-80) or "IDM".
+    car_following: str = "Krauss"
 
     def as_dict(self) -> dict:
         """The regime as plain JSON-ready values, for the manifest."""
@@ -113,6 +115,12 @@ def motorway(minutes: float = 20.0) -> Regime:
         clock_start_s=7200.0,  # 18:00, so its frames never share numbers with the I-80 regimes'
         road="motorway",
         overtake_right=False,
+        # Krauss's dawdling (sigma) redraws a driver's acceleration every action step: on the
+        # motorway its a_y keeps a correlation of 0.28 after 1 s and -0.08 after 3 s, highD's
+        # drivers 0.69 and 0.40 (`trajpred compare`), so constant acceleration predicted them
+        # better than a model trained on the twin. The IDM holds an acceleration while the gap
+        # and the speed difference change smoothly.
+        car_following="IDM",
     )
 
 
@@ -225,13 +233,12 @@ def _car_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) 
             # speeds of 27.5 / 31.7 / 35.9 m/s, and the slower traffic ahead pulls the low end down.
             speedFactor=f"normc({_fmt(rng.normal(1.02, 0.08))},0.050,0.6,1.4)",
             # highD has 0.23 lane changes per vehicle-km (`trajpred compare`). Without passing
-            # on the right, SL2015's drivers seldom change: 0.16 per vehicle-km with lcSpeedGain
-            # 1-3 and lcKeepRight 0.5-1.5 (a 60 min run), cars hugging the left lanes (10 % of
-            # the time in the right one). Eager to pass and to go back right (2-4 each, defaults
-            # 1), they change about 45 % more often (10 min runs: 0.13 -> 0.19 per vehicle-km of
-            # the rough measure) and use the right lane 15 % of the time (highD 36: 12 %).
-            lcSpeedGain=_fmt(rng.uniform(2.0, 4.0)),
-            lcKeepRight=_fmt(rng.uniform(2.0, 4.0)),
+            # on the right, SL2015's Krauss drivers seldom changed (0.16 per vehicle-km with
+            # lcSpeedGain 1-3 and lcKeepRight 0.5-1.5) and needed 2-4 each to reach 0.19. The
+            # IDM's gentler accelerations leave more drivers stuck behind slower ones: 1-2.5 each
+            # give 0.24 per vehicle-km in a 30 min run (2-4: 0.35), trucks still keeping right.
+            lcSpeedGain=_fmt(rng.uniform(1.0, 2.5)),
+            lcKeepRight=_fmt(rng.uniform(1.0, 2.5)),
         )
     else:
         attrs.update(
@@ -313,6 +320,24 @@ def _moto_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float)
     return attrs
 
 
+def _idm(rng: np.random.Generator, family: str) -> dict[str, str]:
+    """IDM parameters replacing Krauss's: accel a (m/s^2), decel b (m/s^2, the comfortable braking
+    the IDM aims for, not its bound), delta the free-road exponent; no sigma (the IDM does not
+    dawdle). Ranges chosen with `trajpred compare` on 20-30 min motorway runs against highD: cars'
+    a of 0.6-1.6 m/s^2 give an a_y persistence of 0.67 / 0.31 at 1 / 3 s (highD 0.69 / 0.40);
+    0.8-1.8 left |a_y| at half of highD's, 0.4-1.0 raised the lane changes by 40 %."""
+    accel, decel = {"car": ((0.6, 1.6), (1.5, 3.0)), "truck": ((0.3, 0.7), (1.0, 2.0))}.get(
+        family, ((1.2, 2.2), (2.0, 3.0))
+    )
+    return {
+        "carFollowModel": "IDM",
+        "accel": _fmt(rng.uniform(*accel)),
+        "decel": _fmt(rng.uniform(*decel)),
+        "delta": "4",
+        "sigma": "0.000",
+    }
+
+
 FAMILY_MIX = {"car": "drivers_car", "truck": "drivers_truck", "moto": "drivers_moto"}
 """Ids of the per-family vTypeDistributions (the motorway inserts trucks in the right lane)."""
 
@@ -338,6 +363,8 @@ def driver_profiles(
         for k in range(count):
             attrs = sample(rng, regime, lane_width_m)
             attrs.update(laneChangeModel="SL2015", carFollowModel="Krauss")
+            if regime.car_following == "IDM":
+                attrs.update(_idm(rng, family))
             profiles.append((f"{family}_{k}", share / count, attrs))
     return profiles
 
