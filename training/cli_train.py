@@ -37,6 +37,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="label every change from --anticipation-s before its crossing, not from its manoeuvre's start",
     )
     parser.add_argument("--minutes-per-network", type=float, default=None, help="wall-clock cap per network")
+    parser.add_argument(
+        "--class-weight-power",
+        type=float,
+        default=None,
+        help="intention loss weights (1 / class frequency) ** this power (default 0.5; 1: inverse frequency)",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
     parser.add_argument(
         "--balance-roads",
@@ -59,7 +65,9 @@ def run(args: argparse.Namespace) -> int:
     out_dir = choose_out_dir(args.out, args.force, args.allow_dirty, revision)
 
     overrides = {
-        key: getattr(args, key) for key in ("max_epochs", "batch_size", "threads") if getattr(args, key) is not None
+        key: getattr(args, key)
+        for key in ("max_epochs", "batch_size", "threads", "class_weight_power")
+        if getattr(args, key) is not None
     }
     for flag in ("balance_roads", "velocity_skip"):
         if getattr(args, flag):

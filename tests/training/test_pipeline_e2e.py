@@ -31,6 +31,8 @@ def tiny_sumo(tmp_path_factory):
 def trained(tiny_sumo, tmp_path_factory):
     model_dir = tmp_path_factory.mktemp("store") / "tiny" / "1"
     args = ["train", "--data", *tiny_sumo, "--out", str(model_dir), "--max-epochs", "2"]
+    # The options that are not the defaults, so that they are exercised through export and parity.
+    args += ["--velocity-skip", "--class-weight-power", "0.7"]
     assert main(args + ["--minutes-per-network", "1"]) == 0
     return model_dir
 
@@ -45,6 +47,8 @@ def test_training_exports_a_servable_self_describing_model(trained):
     assert (trained / "training_log.jsonl").read_text().count("\n") >= 3
     for key in ("normalisation", "training", "data_split", "code_revision", "created"):
         assert manifest[key], key
+    config = manifest["training"]["config"]
+    assert config["velocity_skip"] is True and config["class_weight_power"] == 0.7
     predictor = Predictor(trained)
     t = np.arange(50) * 0.1
     out = predictor.predict(np.full((2, 50), 9.0), np.tile(15.0 * t, (2, 1)))
