@@ -36,7 +36,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="label every change from --anticipation-s before its crossing, not from its manoeuvre's start",
     )
-    parser.add_argument("--minutes-per-network", type=float, default=None, help="wall-clock cap per network")
+    parser.add_argument(
+        "--minutes-per-network",
+        type=float,
+        default=None,
+        help="compute budget per network: minutes of --threads busy cores (default 9)",
+    )
     parser.add_argument(
         "--class-weight-power",
         type=float,

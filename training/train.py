@@ -43,7 +43,11 @@ class TrainConfig:
     lr_patience: int = 1
     lateral_loss_weight: float = 4.0  # lateral errors are ~10x smaller; weight them so they count
     class_weight_power: float = 0.5  # 1.0: inverse frequency; 0.5: its square root; 0: none
-    max_minutes_per_network: float = 9.0  # wall-clock cap per network (the default model's budget)
+    # Compute budget per network, in minutes of `threads` busy cores: the process's CPU time divided
+    # by `threads`. On an idle machine that is its wall-clock time; on a shared one the same work
+    # takes longer but the budget buys the same epochs, so the network does not depend on what
+    # else was running (a wall-clock cap gave a run beside a test suite half the epochs).
+    max_minutes_per_network: float = 9.0
     # An epoch is a fresh random draw of at most this many training windows: congested traffic
     # gives hundreds of thousands of near-identical keep windows, and the 30-minute budget on
     # 2 cores is better spent on more, shorter epochs (more learning-rate and stopping decisions).
@@ -145,6 +149,7 @@ def _fit(
     )
     best = {"val_loss": float("inf"), "epoch": -1, "state": None}
     started = time.monotonic()
+    cpu_started = time.process_time()  # all of the process's threads
     for epoch in range(config.max_epochs):
         model.train()
         total, seen = 0.0, 0
@@ -173,6 +178,7 @@ def _fit(
             "val_loss": val,
             "lr": optimiser.param_groups[0]["lr"],
             "elapsed_s": round(time.monotonic() - started, 1),
+            "compute_s": round((time.process_time() - cpu_started) / config.threads, 1),
         }
         log.write(row)
         tqdm.write(f"{label} epoch {epoch + 1}: train {row['train_loss']:.4f} val {val:.4f} lr {row['lr']:.3g}")
@@ -184,7 +190,7 @@ def _fit(
             }
         elif epoch + 1 - best["epoch"] >= config.patience:
             break
-        if time.monotonic() - started > 60 * config.max_minutes_per_network:
+        if row["compute_s"] > 60 * config.max_minutes_per_network:
             tqdm.write(f"{label}: stopping at the {config.max_minutes_per_network} min budget")
             break
     model.load_state_dict(best["state"])
