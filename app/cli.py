@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("training.cli_train", "train both LSTMs, export them to ONNX, evaluate"),
     "evaluate": ("training.cli_evaluate", "evaluate a model and the baselines on held-out vehicles"),
     "bench": ("benchmarks.cli", "benchmark the service against a naive baseline on 2 cores"),
+    "replay": ("replay.cli", "replay a recording through a running service and watch it live in a browser"),
 }
 
 OPTIONAL_MODULES: frozenset[str] = frozenset(
@@ -34,7 +35,7 @@ OPTIONAL_MODULES: frozenset[str] = frozenset(
 """Top-level modules of the `train` extra's packages (pyproject.toml; eclipse-sumo's is `sumo`). A
 subcommand whose import misses one of them is left out: that part is not installed here."""
 
-OPTIONAL_PACKAGES: frozenset[str] = frozenset({"training", "benchmarks"})
+OPTIONAL_PACKAGES: frozenset[str] = frozenset({"training", "benchmarks", "replay"})
 """The project's own packages that an install may leave out whole (the serving image has app/ alone).
 Only the package itself missing counts; a missing module inside it is a bug and is raised."""
 

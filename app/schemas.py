@@ -1,17 +1,20 @@
 """Request and response models of the API (pydantic v2), with bounds taken from the contract.
 
 Coordinates are those of the core: x lateral (m, growing to the right, road-aligned frame), y
-longitudinal (m, direction of travel), one sample every DT_S s, oldest first. Every request model
-forbids unknown fields. Responses are built straight from numpy (app/render.py) for speed; these
-models document them and the tests check that what is sent validates against them.
+longitudinal (m, direction of travel), one sample every DT_S s, oldest first; or, with a `road`
+(Road), world positions that app/world.py converts. Every request model forbids unknown fields.
+Responses are built straight from numpy (app/render.py) for speed; these models document them
+and the tests check that what is sent validates against them.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from app.core import reference_line
 from app.core.contract import DT_S, HISTORY_STEPS, HORIZON_STEPS, INTENTIONS
 
 MAX_ABS_POSITION_M = 1.0e6
@@ -46,6 +49,7 @@ LaneMarkings = Annotated[
         description="Lateral positions of the lane lines in m, strictly increasing (leftmost first).",
     ),
 ]
+WorldPoint = Annotated[tuple[Position, Position], Field(description="[x, y] in m, in the world frame.")]
 Horizon = Annotated[list[float], Field(min_length=HORIZON_STEPS, max_length=HORIZON_STEPS)]
 IntentionName = Literal[INTENTIONS]  # type: ignore[valid-type]  # the contract's classes, in order
 
@@ -61,6 +65,22 @@ EXAMPLE_X, EXAMPLE_Y = _example_history()
 EXAMPLE_MARKINGS = [0.0, 3.66, 7.32, 10.97, 14.63, 18.29, 21.95, 25.6]
 
 
+def _example_world() -> tuple[list[list[float]], list[float], list[float]]:
+    """The example history on a left-hand curve of 750 m radius: a reference line along the
+    road's left edge, a point every 10 m for 300 m, and the history in world coordinates."""
+    radius = 750.0
+
+    def world(s: float, d: float) -> list[float]:  # centre of the curve at (0, radius); d to the right
+        return [round((radius + d) * math.sin(s / radius), 3), round(radius - (radius + d) * math.cos(s / radius), 3)]
+
+    line = [world(10.0 * k, 0.0) for k in range(31)]
+    history = [world(s, d) for d, s in zip(EXAMPLE_X, EXAMPLE_Y, strict=True)]
+    return line, [p[0] for p in history], [p[1] for p in history]
+
+
+EXAMPLE_REFERENCE_LINE, EXAMPLE_WORLD_X, EXAMPLE_WORLD_Y = _example_world()
+
+
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -69,10 +89,44 @@ class TrackHistory(_Request):
     """One vehicle's observed history."""
 
     track_id: TrackId
-    x: History
-    y: History
+    x: History = Field(description="Lateral positions in m (road-aligned), or world x with a request's road.")
+    y: History = Field(description="Longitudinal positions in m (road-aligned), or world y with a request's road.")
     lane_markings: LaneMarkings | None = Field(
-        default=None, description="The road this track is on; default: the model's road (see /v1/model)."
+        default=None,
+        description="The road this track is on; default: the model's road (see /v1/model). Not with a road.",
+    )
+
+
+class Road(_Request):
+    """A road in world coordinates: its reference line and its lane markings measured from it."""
+
+    reference_line: list[WorldPoint] = Field(
+        min_length=2,
+        max_length=reference_line.MAX_POINTS,
+        description=(
+            "World points [x, y] in m (a right-handed frame, y to the left of x as in ROS: a map's east/north "
+            f"or an odometry frame), along the direction of travel, 2 to {reference_line.MAX_POINTS:,}, taken as "
+            "straight between them: on curves a point every few metres (10 m apart, they stand 2.5 cm off a "
+            "500 m arc). A history position is placed at its arc length along the line (the road-aligned y) and "
+            "its signed offset from it, growing to the right of the direction of travel (the road-aligned x); "
+            "predicted positions come back in world coordinates. The line must cover every history (for the "
+            "futures it is continued straight past its ends). Its road frame reaches "
+            f"{reference_line.BAND_MARGIN_M} m beyond the outer lane markings: every history position must lie "
+            "within it, and the line must not repeat a point, turn by more than "
+            f"{reference_line.MAX_TURN_DEG:g} degrees at one point, bend more tightly than twice the frame's reach "
+            "on its inner side, come back within the frame's width of itself, or hold more than "
+            f"{reference_line.MAX_POINTS_PER_BAND} points within that width along it."
+        ),
+        examples=[EXAMPLE_REFERENCE_LINE[:3]],
+    )
+    lane_markings: LaneMarkings | None = Field(
+        default=None,
+        description=(
+            "Lateral offsets of the lane lines from the reference line in m, growing to the right of the direction "
+            "of travel, strictly increasing: the road-aligned x, so [-5.5, -1.83, 1.83, 5.5] for three lanes "
+            "around a reference line on the middle lane's centre. Default: the model's road (see /v1/model), "
+            "measured from the line."
+        ),
     )
 
 
@@ -83,13 +137,26 @@ class PredictRequest(_Request):
         extra="forbid",
         json_schema_extra={
             "examples": [
-                {"tracks": [{"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}]}
+                {"tracks": [{"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}]},
+                {
+                    "tracks": [{"track_id": "831", "x": EXAMPLE_WORLD_X, "y": EXAMPLE_WORLD_Y}],
+                    "road": {"reference_line": EXAMPLE_REFERENCE_LINE, "lane_markings": EXAMPLE_MARKINGS},
+                },
             ]
         },
     )
 
     tracks: list[TrackHistory] = Field(
         min_length=1, description="At least one track; at most max_tracks_per_request (default 1,024)."
+    )
+    road: Road | None = Field(
+        default=None,
+        description=(
+            "Optional: the road of every track of this request in world coordinates. With it, each track's x and "
+            "y are world positions, per-track lane_markings are refused, and the answer's positions are world "
+            "positions; tracks on another road (the opposite carriageway) go in a request of their own. Without "
+            "it, the road-aligned contract holds."
+        ),
     )
 
 
@@ -112,7 +179,12 @@ class StreamFrame(_Request):
                     "t": 12.3,
                     "tracks": [{"track_id": "831", "x": 4.1, "y": 120.5}, {"track_id": "832", "x": 8.9, "y": 97.2}],
                     "lane_markings": EXAMPLE_MARKINGS,
-                }
+                },
+                {
+                    "t": 0.0,
+                    "tracks": [{"track_id": "831", "x": EXAMPLE_WORLD_X[0], "y": EXAMPLE_WORLD_Y[0]}],
+                    "road": {"reference_line": EXAMPLE_REFERENCE_LINE, "lane_markings": EXAMPLE_MARKINGS},
+                },
             ]
         },
     )
@@ -120,7 +192,16 @@ class StreamFrame(_Request):
     t: Annotated[float, Field(strict=True, allow_inf_nan=False, description="Sensor time of the frame, s.")]
     tracks: list[StreamTrack] = Field(description="May be empty (no vehicle in sight).")
     lane_markings: LaneMarkings | None = Field(
-        default=None, description="Sent once, kept for the connection until sent again."
+        default=None, description="Sent once, kept for the connection until sent again. Not with a road."
+    )
+    road: Road | None = Field(
+        default=None,
+        description=(
+            "Optional, on the connection's first frame: its road in world coordinates, as in POST /v1/predict, "
+            "kept for the whole connection. Every frame's positions are then world positions and every answer's "
+            "too. It cannot change (sending the same road again is allowed; another road needs another "
+            "connection), and frames with lane_markings are refused (they are the road's)."
+        ),
     )
 
 

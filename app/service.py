@@ -27,7 +27,7 @@ from starlette.requests import ClientDisconnect, HTTPConnection
 from starlette.routing import Match, Route
 from starlette.types import Scope
 
-from app import render, security
+from app import render, security, world
 from app.admission import AdmissionMiddleware, RequestsInFlight
 from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, contract_mismatches
@@ -350,11 +350,14 @@ async def predict(request: Request) -> Response:
     body = await read_body(request, settings.max_body_bytes)
     with runtime.metrics.stage("validate"):
         batch = parse_predict_request(body, runtime.default_markings, settings.max_tracks_per_request)
+    finish = partial(render.predict_response, runtime.model_ref, batch.track_ids)
+    if batch.road is not None:  # predicted in the road's frame, answered in the world's
+        finish = world.in_world(batch.road, finish)
     content = await runtime.batcher.submit(
         batch.x,
         batch.y,
         batch.markings,
-        partial(render.predict_response, runtime.model_ref, batch.track_ids),
+        finish,
         # Only a request small enough to be inlined asks: alone() costs a turn of the event loop.
         alone=runtime.batcher.may_run_inline(len(batch.x)) and await runtime.requests_in_flight.alone(),
     )
@@ -418,6 +421,10 @@ Intention-aware trajectory prediction of surrounding vehicles (dual LSTM).
 
 Coordinates: x lateral (m, growing to the right, road-aligned frame), y longitudinal (m, direction
 of travel), {HISTORY_STEPS} steps at 10 Hz, oldest first. Errors always come as `ErrorResponse`.
+
+**World coordinates**: with a `Road` (the request's `road`, or a stream connection's first frame's),
+positions in and out are world positions (m, y to the left of x as in ROS) on a curved road: the
+service places them along the road's reference line and back. See `Road` for what it must be.
 
 **WebSocket `/v1/stream`**: send one `StreamFrame` per sensor frame; each frame is answered, in
 order, with a `StreamAnswer` (predictions for tracks with a full window, the others listed as

@@ -3,7 +3,9 @@
 No web framework here: the route hands each raw message to `StreamSession.handle` and sends back
 what it returns. The state keeps, per track, the samples of the last HISTORY_STEPS steps with
 their frame times, when the track was last seen, and the road (lane markings) once a client sent
-one.
+one. A connection whose first frame carries a `road` (world coordinates, app/world.py) keeps it:
+each sample is placed in that road's frame as it arrives, the windows are kept and resampled in
+the road frame, and the predictions go back to the world for every answer.
 
 Why resample: the networks expect HISTORY_STEPS positions exactly DT_S apart. Frames carry the
 sensor's own time, which jitters, may skip a frame when a detection drops out, or may come faster
@@ -30,6 +32,7 @@ from app.predictor import Predictions
 from app.render import stream_answer
 from app.schemas import StreamFrame
 from app.validation import check_markings, parse_stream_frame
+from app.world import WorldRoad, check_road, in_world, samples_to_road
 
 logger = logging.getLogger("trajpred.stream")
 
@@ -87,6 +90,7 @@ class StreamState:
     ):
         self.default_markings = default_markings  # (M,) m, the model's road
         self.road: np.ndarray | None = None  # (M,) m once the client sent lane markings
+        self.world: WorldRoad | None = None  # the road in world coordinates, once the first frame set it
         self.max_tracks = max_tracks
         self.track_timeout_s = track_timeout_s
         self.steps = steps
@@ -113,8 +117,16 @@ class StreamState:
                 f"t: frame time {frame.t} s is not later than the previous frame's {self.last_t} s",
                 field="t",
             )
-        new_road = self.road
+        new_road, new_world = self.road, self.world
+        if frame.road is not None:
+            new_world = self._world_road(frame)
+            new_road = new_world.markings
         if frame.lane_markings is not None:
+            if new_world is not None:
+                raise InvalidInput(
+                    "lane_markings: not on a connection with a road; its lane markings are road.lane_markings",
+                    field="lane_markings",
+                )
             new_road = check_markings(frame.lane_markings, "lane_markings")
         seen: dict[str, int] = {}
         for i, track in enumerate(frame.tracks):
@@ -127,7 +139,7 @@ class StreamState:
             seen[track.track_id] = i
 
         # Accepted: from here on the frame changes the state.
-        self.last_t, self.road = frame.t, new_road
+        self.last_t, self.road, self.world = frame.t, new_road, new_world
         markings = self.markings
         dropped = [tid for tid, tr in self._tracks.items() if frame.t - tr.last_seen > self.track_timeout_s]
         for tid in dropped:
@@ -141,9 +153,20 @@ class StreamState:
         rejected: list[ServiceError] = []
         # One vectorised check for the whole frame; check_on_road only words the reason.
         xs = np.fromiter((sample.x for sample in frame.tracks), np.float64, len(frame.tracks))
-        outside = road.off_road(xs, markings).tolist()
+        if self.world is not None:  # world positions into the road's frame, refusals worded
+            ys = np.fromiter((sample.y for sample in frame.tracks), np.float64, len(frame.tracks))
+            lateral, longitudinal, reasons = samples_to_road(self.world, xs, ys, markings)
+            positions = list(zip(lateral.tolist(), longitudinal.tolist(), strict=True))
+            outside = [i in reasons for i in range(len(frame.tracks))]
+        else:
+            outside = road.off_road(xs, markings).tolist()
         for i, sample in enumerate(frame.tracks):
             tid = sample.track_id
+            if outside[i] and self.world is not None:
+                where = f"tracks[{i}]"
+                message = f"{where}: ({sample.x:.2f}, {sample.y:.2f}) m {reasons[i]}"
+                rejected.append(InvalidInput(message, field=where, track_id=tid))
+                continue
             if outside[i]:
                 try:
                     road.check_on_road(np.asarray(sample.x), markings)  # raises, naming the position
@@ -163,7 +186,7 @@ class StreamState:
                     )
                     continue
                 track = self._tracks[tid] = _Track()
-            track.add(frame.t, sample.x, sample.y, window_s)
+            track.add(frame.t, *(positions[i] if self.world is not None else (sample.x, sample.y)), window_s)
             if track.last_seen - track.t[0] >= window_s - 0.5 * self.dt_s:
                 ready.append(tid)
                 times = frame.t + self._offsets
@@ -185,6 +208,24 @@ class StreamState:
             rejected=rejected,
             dropped=dropped,
         )
+
+    def _world_road(self, frame: StreamFrame) -> WorldRoad:
+        """The road a frame carries, checked: set by the connection's first frame, then fixed."""
+        assert frame.road is not None
+        if self.world is not None:
+            if frame.road == self.world.given:  # the same road again: nothing changes
+                return self.world
+            raise InvalidInput(
+                "road: this connection's road was set by its first frame and cannot change; "
+                "open another connection for another road",
+                field="road",
+            )
+        if self.last_t is not None:
+            raise InvalidInput(
+                "road: a road is set by a connection's first frame; this connection's positions are road-aligned",
+                field="road",
+            )
+        return check_road(frame.road, self.default_markings)
 
 
 Submit = Callable[
@@ -214,11 +255,16 @@ class StreamSession:
             if not update.ready:
                 return errors + [stream_answer(update.t, [], update.warming_up, None)], "ok"
             ready, warming_up, t = update.ready, update.warming_up, update.t
+
+            def finish(predictions: Predictions) -> bytes:
+                return stream_answer(t, ready, warming_up, predictions)
+
+            world = self.state.world  # predicted in its road frame, answered in the world's
             answer = await self.submit(
                 update.x,
                 update.y,
                 [self.state.road] * len(ready),  # None: the model's road, batched with REST tracks
-                lambda predictions: stream_answer(t, ready, warming_up, predictions),
+                finish if world is None else in_world(world, finish),
             )
             return errors + [answer], "ok"
         except ServiceError as exc:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import ValidationError
 
+from app import world
 from app.core import road
 from app.errors import InvalidInput, TooManyTracks, from_validation_error
 from app.schemas import PredictRequest, StreamFrame
@@ -25,6 +26,8 @@ class TrackBatch:
     x: np.ndarray  # (N, HISTORY_STEPS) m, lateral, oldest first, finite, on its road
     y: np.ndarray  # (N, HISTORY_STEPS) m, longitudinal
     markings: list[np.ndarray | None]  # per track: (M,) m validated, or None for the model's road
+    road: world.WorldRoad | None = None  # the request's road in world coordinates: x, y above are
+    # then its road frame, converted from the world positions, and answers go back to the world
 
 
 def check_markings(values: list[float], field: str) -> np.ndarray:
@@ -58,6 +61,9 @@ def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks:
             )
         first_index[track.track_id] = i
 
+    if request.road is not None:
+        return _world_batch(request, default_markings)
+
     # Validate each distinct road once; requests normally carry one road for all tracks or none.
     roads: dict[tuple[float, ...], np.ndarray] = {}
     markings: list[np.ndarray | None] = []
@@ -75,6 +81,26 @@ def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks:
     track_ids = [t.track_id for t in tracks]
     _check_on_road(x, markings, default_markings, track_ids)
     return TrackBatch(track_ids=track_ids, x=x, y=y, markings=markings)
+
+
+def _world_batch(request: PredictRequest, default_markings: np.ndarray) -> TrackBatch:
+    """The tracks of a request with a road: world histories into the road's frame (app/world.py)."""
+    tracks = request.tracks
+    for i, track in enumerate(tracks):
+        if track.lane_markings is not None:
+            raise InvalidInput(
+                f"tracks[{i}].lane_markings: not with a road; its lane markings are road.lane_markings",
+                field=f"tracks[{i}].lane_markings",
+                track_id=track.track_id,
+            )
+    road_ = world.check_road(request.road, default_markings)
+    x = np.array([track.x for track in tracks], dtype=np.float64)
+    y = np.array([track.y for track in tracks], dtype=np.float64)
+    track_ids = [t.track_id for t in tracks]
+    lateral, longitudinal = world.histories_to_road(road_, x, y, default_markings, track_ids)
+    return TrackBatch(
+        track_ids=track_ids, x=lateral, y=longitudinal, markings=[road_.markings] * len(tracks), road=road_
+    )
 
 
 def _check_on_road(

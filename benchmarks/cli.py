@@ -32,10 +32,14 @@ class Scenario:
     concurrency: int = 1  # http: closed-loop clients; stream: connections
     tracks: int = 1  # http: tracks per request; stream: tracks per connection
     ws_compression: str = "deflate"  # stream: what the client offers
+    world: bool = False  # http: histories in world coordinates on a curve, with the request's road
 
 
 SCENARIOS = (
     Scenario("single", "single-track POST /v1/predict, 1 client", "http", 1, 1),
+    # The same, in world coordinates: the conversion's cost beside the road-aligned p50, measured in
+    # the same run (the service only: the naive baseline knows no roads).
+    Scenario("single_world", "single-track POST /v1/predict in world coordinates, 1 client", "http", 1, 1, world=True),
     Scenario("c32", "single-track POST /v1/predict, 32 concurrent clients", "http", 32, 1),
     Scenario("batch64", "64-track POST /v1/predict, 4 concurrent clients", "http", 4, 64),
     # Clients offer permessage-deflate as websockets and browsers do by default. The service
@@ -156,6 +160,8 @@ def bench_server(
         out.allowed_cpus = process.allowed_cpus()
         markings = list(manifest["road"]["markings"])
         for scenario in SCENARIOS:
+            if scenario.world and name != "service":
+                continue  # "—" in the table: nothing to compare with
             process.wait_idle()  # a backlog from the previous scenario is not this one's load
             spec = scenario_spec(scenario, process, client, args, markings)
             before = (process.cpu_seconds(), server.machine_cpu_busy_seconds(), _children_cpu_s(resource))
@@ -192,6 +198,7 @@ def scenario_spec(scenario: Scenario, process, client: str, args: argparse.Names
             "client": client,
             "concurrency": scenario.concurrency,
             "tracks_per_request": scenario.tracks,
+            "world": scenario.world,
         }
     return {
         **base,
@@ -332,6 +339,9 @@ ROWS = (
     Row("single", "p50", "p50_ms", "ms", False),
     Row("single", "p99", "p99_ms", "ms", False),
     Row("single", "throughput", "requests_per_s", "req/s", True),
+    Row("single_world", "p50", "p50_ms", "ms", False),
+    Row("single_world", "p99", "p99_ms", "ms", False),
+    Row("single_world", "throughput", "requests_per_s", "req/s", True),
     Row("c32", "p50", "p50_ms", "ms", False),
     Row("c32", "p99", "p99_ms", "ms", False),
     Row("c32", "throughput", "requests_per_s", "req/s", True),
@@ -386,9 +396,15 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
     def at_least(value: Any, limit: float) -> bool | None:
         return None if value is None else value >= limit
 
+    flat_p50, world_p50 = v("single", "p50_ms"), v("single_world", "p50_ms")
     out = [
         ("single track: p50 ≤ 1.0 ms", at_most(v("single", "p50_ms"), 1.0), f"{_fmt(v('single', 'p50_ms'))} ms"),
         ("single track: p99 ≤ 2.5 ms", at_most(v("single", "p99_ms"), 2.5), f"{_fmt(v('single', 'p99_ms'))} ms"),
+        (
+            "single track in world coordinates: p50 ≤ 1.2 × the road-aligned p50",
+            None if flat_p50 is None else at_most(world_p50, 1.2 * flat_p50),
+            f"{_fmt(world_p50)} ms, ×{_fmt(_ratio(world_p50, flat_p50))}",
+        ),
         (
             "32 concurrent clients: ≥ 2,000 req/s",
             at_least(v("c32", "requests_per_s"), 2000),
@@ -443,6 +459,8 @@ def render_report(
     args: argparse.Namespace,
     client: str,
 ) -> str:
+    from benchmarks import load
+
     service, baseline = runs
     versions = ", ".join(f"{k} {v}" for k, v in context["versions"].items() if v)
     loop = f"uvloop {context['uvloop']}" if context["uvloop"] else "asyncio"
@@ -473,6 +491,9 @@ def render_report(
         f"clients; tracks: constant-speed vehicles on the model's lanes with 5 cm position noise, answers with all "
         f"three modes. A stream frame is late when its answer comes after the next frame is due, dropped when it "
         f"has no answer {_fmt(STREAM_GRACE_S)} s after the last frame was due.",
+        f"- World coordinates: the same tracks wrapped onto a curve of {_fmt(load.WORLD_RADIUS_M)} m radius, each "
+        f"request with the road: a reference line of {load.world_line_points()} points, one every "
+        f"{_fmt(load.WORLD_LINE_SPACING_M)} m, and the model's lane markings.",
         "",
         "## Results",
         "",

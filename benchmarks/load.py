@@ -69,12 +69,48 @@ def history_tracks(n: int, markings: list[float], seed: int) -> list[dict[str, A
     return tracks
 
 
-def request_bodies(tracks_per_request: int, n_bodies: int, markings: list[float], seed: int) -> list[bytes]:
-    """n_bodies different POST /v1/predict bodies (on the model's road: no lane_markings)."""
+def request_bodies(
+    tracks_per_request: int, n_bodies: int, markings: list[float], seed: int, world: bool = False
+) -> list[bytes]:
+    """n_bodies different POST /v1/predict bodies (on the model's road: no lane_markings), or with
+    world=True the same tracks in world coordinates with their road (see world_body)."""
+    make = world_body if world else (lambda tracks, _: {"tracks": tracks})
     return [
-        json.dumps({"tracks": history_tracks(tracks_per_request, markings, seed * 1000 + b)}).encode()
+        json.dumps(make(history_tracks(tracks_per_request, markings, seed * 1000 + b), markings)).encode()
         for b in range(n_bodies)
     ]
+
+
+# World coordinates: the road-aligned tracks wrapped onto a left-hand curve, in closed form here
+# (the load generator never runs the service's code), with the road in every request, as a client
+# with a map would send it.
+WORLD_RADIUS_M = 750.0
+WORLD_LINE_SPACING_M = 5.0
+WORLD_LINE_S_M = (-20.0, 620.0)  # the histories' s lie in 0..547 m (history_tracks), noise aside
+
+
+def world_line_points() -> int:
+    """Points in the world scenario's reference line."""
+    return int(round((WORLD_LINE_S_M[1] - WORLD_LINE_S_M[0]) / WORLD_LINE_SPACING_M)) + 1
+
+
+def _on_curve(s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World (x, y) m of road position s along, d right of the reference line: the road's left
+    edge, an arc starting at the origin heading +x, centre at (0, WORLD_RADIUS_M)."""
+    r = WORLD_RADIUS_M + d  # right of a left turn is outward
+    return r * np.sin(s / WORLD_RADIUS_M), WORLD_RADIUS_M - r * np.cos(s / WORLD_RADIUS_M)
+
+
+def world_body(tracks: list[dict[str, Any]], markings: list[float]) -> dict[str, Any]:
+    """Road-aligned tracks (x lateral, y along) as a world-coordinate request on the curve."""
+    s_line = WORLD_LINE_S_M[0] + WORLD_LINE_SPACING_M * np.arange(world_line_points())
+    lx, ly = _on_curve(s_line, np.zeros_like(s_line))
+    moved = []
+    for t in tracks:
+        x, y = _on_curve(np.asarray(t["y"]), np.asarray(t["x"]))
+        moved.append({"track_id": t["track_id"], "x": x.round(3).tolist(), "y": y.round(3).tolist()})
+    line = np.c_[lx, ly].round(3).tolist()
+    return {"tracks": moved, "road": {"reference_line": line, "lane_markings": list(markings)}}
 
 
 class StreamTraffic:
@@ -281,11 +317,13 @@ def http_wrk(spec: dict[str, Any], bodies: list[bytes]) -> dict[str, Any]:
 
 def run_http(spec: dict[str, Any]) -> dict[str, Any]:
     """spec: url, client (wrk | python), concurrency, tracks_per_request, duration_s, warmup_s,
-    markings, seed."""
+    markings, seed, world (optional: histories in world coordinates with their road)."""
     import httpx
 
     n = spec["tracks_per_request"]
-    bodies = request_bodies(n, spec.get("bodies", 64 if n == 1 else 8), spec["markings"], spec["seed"])
+    bodies = request_bodies(
+        n, spec.get("bodies", 64 if n == 1 else 8), spec["markings"], spec["seed"], spec.get("world", False)
+    )
     r = httpx.post(spec["url"], content=bodies[0], headers={"content-type": "application/json"}, trust_env=False)
     assert r.status_code == 200, f"{spec['url']}: {r.status_code} {r.text[:500]}"
     check_predict_answer(r.content, n)  # full answers, all three modes, before any timing

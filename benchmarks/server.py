@@ -104,14 +104,14 @@ class ServerProcess:
             command, stdout=self._log, stderr=subprocess.STDOUT, env=env, preexec_fn=preexec, cwd=Path.cwd()
         )
 
-    def wait_ready(self, timeout_s: float = 120.0) -> None:
-        """Returns once GET /readyz answers 200; raises ServerError with the log otherwise."""
+    def wait_ready(self, timeout_s: float = 120.0, path: str = "/readyz") -> None:
+        """Returns once GET `path` answers 200; raises ServerError with the log otherwise."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process is None or self.process.poll() is not None:
                 raise ServerError(f"{self.name} exited before it was ready:\n{self.log_tail()}")
             try:
-                with urllib.request.urlopen(self.url + "/readyz", timeout=1.0) as r:
+                with urllib.request.urlopen(self.url + path, timeout=1.0) as r:
                     if r.status == 200:
                         return
             except (urllib.error.URLError, ConnectionError, TimeoutError, OSError):
