@@ -46,7 +46,7 @@ HORIZONS_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--model-dir", type=Path, default=ROOT / "model_store" / "dual_lstm" / "4")
+    p.add_argument("--model-dir", type=Path, default=ROOT / "model_store" / "dual_lstm" / "5")
     p.add_argument("--data", default=str(ROOT / "data" / "twin" / "sumo-motorway-free.txt"))
     p.add_argument("--windows", type=int, default=6000, help="windows sampled from the test vehicles")
     p.add_argument("--radii", type=float, nargs="+", default=[500.0, 1000.0], help="curve radii, m")

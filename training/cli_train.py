@@ -56,8 +56,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--velocity-skip",
-        action="store_true",
-        help="the trajectory networks predict lateral motion relative to constant velocity, not to the last position",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the trajectory networks predict lateral motion relative to constant velocity (the default), "
+        "or with --no-velocity-skip relative to the last position (dual_lstm/4 and older)",
     )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
@@ -74,9 +76,10 @@ def run(args: argparse.Namespace) -> int:
         for key in ("max_epochs", "batch_size", "threads", "class_weight_power")
         if getattr(args, key) is not None
     }
-    for flag in ("balance_roads", "velocity_skip"):
-        if getattr(args, flag):
-            overrides[flag] = True
+    if args.balance_roads:
+        overrides["balance_roads"] = True
+    if args.velocity_skip is not None:
+        overrides["velocity_skip"] = args.velocity_skip
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(

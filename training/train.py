@@ -58,8 +58,10 @@ class TrainConfig:
     # motorway drivers look like.
     balance_roads: bool = False
     # The trajectory networks' lateral skip: constant velocity (x_dev_last + x_dev_dot_last * t)
-    # rather than the last position alone (see training.models.TrajectoryNet).
-    velocity_skip: bool = False
+    # rather than the last position alone (see training.models.TrajectoryNet). Chosen on highD's
+    # validation recordings with dual_lstm/5: lateral RMSE at 1 s 0.96 x constant velocity's
+    # against 1.08 x without it, and lower at every horizon on the lane-change windows.
+    velocity_skip: bool = True
     threads: int = 2
 
 

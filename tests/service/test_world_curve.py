@@ -1,8 +1,8 @@
 """The shipped model on a curved road given in world coordinates: a lane-keeping vehicle's
 prediction follows the curve, where constant velocity in the world leaves the lane.
 
-Deterministic and not timed: the shipped networks (model_store/dual_lstm/4, the newest) on fixed
-tracks, in process. Skipped where the model is not there (a checkout without model_store/).
+Deterministic and not timed: the shipped networks (the newest in model_store/, as `trajpred serve`
+picks it) on fixed tracks, in process. Skipped where there is none (a checkout without model_store/).
 """
 
 from __future__ import annotations
@@ -15,17 +15,19 @@ from world_scene import LANE_M, arc_line, arc_world, road_track
 
 from app.core.contract import DT_S, HORIZON_STEPS
 from app.predictor import Predictor
+from app.settings import ModelStoreError, Settings
 
-SHIPPED = Path(__file__).resolve().parents[2] / "model_store" / "dual_lstm" / "4"
+STORE = Path(__file__).resolve().parents[2] / "model_store"
 MAX_DEVIATION_M = 0.5  # the goal: within half a metre of the lane's centre at 5 s
 HALF_LANE_M = LANE_M / 2
 
 
 @pytest.fixture(scope="module")
 def shipped() -> Predictor:
-    if not (SHIPPED / "manifest.json").exists():
-        pytest.skip(f"no shipped model at {SHIPPED}")
-    return Predictor(SHIPPED)
+    try:
+        return Predictor(Settings(model_store=STORE).resolve_model_dir())
+    except ModelStoreError as exc:
+        pytest.skip(f"no shipped model: {exc}")
 
 
 @pytest.mark.parametrize("left", [True, False], ids=["left-hand curve", "right-hand curve"])
