@@ -11,9 +11,12 @@ is written as an NGSIM file; `trajpred serve` starts on it pinned to the usable 
 plays at real time to the end. The page measures each frame's lag (send to the service ->
 predictions drawn, replay/stats.py) and reports it to the replay, which writes it out.
 
-"Keeps up" means: every frame answered and drawn, none held back or rescheduled (the player's
-throttled / rebased counts, replay/player.py), none skipped by the page, and frame lag p99 under
-one frame period (100 ms), so that frames never queue. A benchmark, not a test: it fails on
+"Keeps up" means that no backlog builds: every frame answered and drawn, none held back or
+rescheduled (the player's throttled / rebased counts, replay/player.py), none skipped or dropped by
+the page, and no frame's lag ever reaching MAX_LAG_MS (1 s, the in-flight limit's 10 frames). The
+lag itself (how far the picture trails the sensor) is reported beside the verdict: a frame whose
+200 tracks take the service 80 ms overlaps the next one's send, so p50 near one frame period is
+what 2 cores give; a queue that grows would pass 1 s within seconds of a 60 s run. A benchmark, not a test: it fails on
 nothing, it prints a table (Markdown) and the verdict. Other work on the machine takes CPU from
 all three; the table shows the load.
 """
@@ -39,7 +42,8 @@ from benchmarks.server import (
     usable_cores,
 )
 
-FRAME_PERIOD_MS = 100.0
+MAX_LAG_MS = 1000.0
+"""A frame that took longer than this to be drawn means frames were piling up."""
 
 
 def replay_command(data: str, service_url: str, port: int, *options: str) -> list[str]:
@@ -158,8 +162,8 @@ def run_bench(args: argparse.Namespace) -> dict:
         and stats["dropped"] == 0
         and stats["throttled"] == 0
         and stats["rebased"] == 0
-        and lag["p99"] is not None
-        and lag["p99"] < FRAME_PERIOD_MS
+        and lag["max"] is not None
+        and lag["max"] < MAX_LAG_MS
     )
     return stats
 
