@@ -31,6 +31,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from app.core.contract import DT_S, HISTORY_STEPS, HORIZON_STEPS, INTENTIONS
+from benchmarks.arc import arc_world
 
 RESULT_PREFIX = "RESULT "
 MAX_REQUESTS_PER_CLIENT = 1_000_000
@@ -94,20 +95,13 @@ def world_line_points() -> int:
     return int(round((WORLD_LINE_S_M[1] - WORLD_LINE_S_M[0]) / WORLD_LINE_SPACING_M)) + 1
 
 
-def _on_curve(s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World (x, y) m of road position s along, d right of the reference line: the road's left
-    edge, an arc starting at the origin heading +x, centre at (0, WORLD_RADIUS_M)."""
-    r = WORLD_RADIUS_M + d  # right of a left turn is outward
-    return r * np.sin(s / WORLD_RADIUS_M), WORLD_RADIUS_M - r * np.cos(s / WORLD_RADIUS_M)
-
-
 def world_body(tracks: list[dict[str, Any]], markings: list[float]) -> dict[str, Any]:
     """Road-aligned tracks (x lateral, y along) as a world-coordinate request on the curve."""
     s_line = WORLD_LINE_S_M[0] + WORLD_LINE_SPACING_M * np.arange(world_line_points())
-    lx, ly = _on_curve(s_line, np.zeros_like(s_line))
+    lx, ly = arc_world(s_line, np.zeros_like(s_line), WORLD_RADIUS_M)
     moved = []
     for t in tracks:
-        x, y = _on_curve(np.asarray(t["y"]), np.asarray(t["x"]))
+        x, y = arc_world(t["y"], t["x"], WORLD_RADIUS_M)
         moved.append({"track_id": t["track_id"], "x": x.round(3).tolist(), "y": y.round(3).tolist()})
     line = np.c_[lx, ly].round(3).tolist()
     return {"tracks": moved, "road": {"reference_line": line, "lane_markings": list(markings)}}

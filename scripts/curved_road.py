@@ -37,6 +37,7 @@ from app.core import contract, reference_line  # noqa: E402
 from app.core import road as road_geometry  # noqa: E402
 from app.predictor import Predictions, Predictor  # noqa: E402
 from app.schemas import Road  # noqa: E402
+from benchmarks.arc import arc_road, arc_world  # noqa: E402
 
 S_START_M = 30.0
 """Every window is moved along the road so that its history starts here on the reference line
@@ -56,21 +57,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 # The wrap, in closed form --------------------------------------------------------------------------
-
-
-def wrap(s, d, radius: float, left: bool):
-    """World (x, y) of road position s along, d right of a circular reference line from the
-    origin heading +x, turning left (centre (0, radius)) or right (centre (0, -radius))."""
-    side = 1.0 if left else -1.0
-    r = radius + side * d  # right of a left turn is outward
-    return r * np.sin(s / radius), side * (radius - r * np.cos(s / radius))
-
-
-def unwrap(x, y, radius: float, left: bool):
-    """The exact inverse of wrap: (s, d)."""
-    side = 1.0 if left else -1.0
-    r = np.hypot(x, side * radius - y)
-    return radius * np.arctan2(x, side * (side * radius - y)), side * (r - radius)
 
 
 # Data ----------------------------------------------------------------------------------------------
@@ -175,11 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     for radius in args.radii:
         for left in (True, False):
             curve = f"{'left' if left else 'right'}, R {radius:g} m"
-            wx, wy = wrap(s_hist, d_hist, radius, left)
-            tx, ty = wrap(s_fut, d_fut, radius, left)
+            wx, wy = arc_world(s_hist, d_hist, radius, left)
+            tx, ty = arc_world(s_fut, d_fut, radius, left)
             for spacing in args.spacings:
                 s_line = np.arange(0.0, line_end + spacing, spacing)
-                lx, ly = wrap(s_line, np.zeros_like(s_line), radius, left)
+                lx, ly = arc_world(s_line, np.zeros_like(s_line), radius, left)
                 kept, out = predict_in_world(predictor, wx, wy, np.c_[lx, ly].tolist(), markings)
                 px, py = best(out)
                 lc = changing[kept]
@@ -188,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                 ref = rmse_at(fx[kept], fy[kept], d_fut[kept], s_fut[kept])[-1]
                 n, sp = int(kept.sum()), f"{spacing:g} m"
                 print(table_row("world, world metres", curve, sp, n, w_rmse, w_lc, w_rmse[-1] / ref))
-                us, ud = unwrap(px, py, radius, left)  # back onto the road frame, exactly
+                us, ud = arc_road(px, py, radius, left)  # back onto the road frame, exactly
                 b_rmse = rmse_at(ud, us, d_fut[kept], s_fut[kept])
                 b_lc = rmse_at(ud[lc], us[lc], d_fut[kept][lc], s_fut[kept][lc])[-1]
                 print(table_row("world, mapped back", curve, sp, n, b_rmse, b_lc, b_rmse[-1] / ref))
@@ -196,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
                     k = keeper[kept]
                     model = lane_deviation_5s(ud[k][:, -1], d_hist[kept][k][:, -1], markings)
                     cvx, cvy = constant_velocity(wx[kept][k], wy[kept][k])
-                    _, cvd = unwrap(cvx[:, -1], cvy[:, -1], radius, left)
+                    _, cvd = arc_road(cvx[:, -1], cvy[:, -1], radius, left)
                     cv = lane_deviation_5s(cvd, d_hist[kept][k][:, -1], markings)
                     keep_rows.append((curve, int(k.sum()), model, cv))
 
@@ -218,17 +204,17 @@ def main(argv: list[str] | None = None) -> int:
     for radius in args.radii:
         for left in (True, False):
             s_line = np.arange(0.0, 600.0, args.spacings[0])
-            lx, ly = wrap(s_line, np.zeros_like(s_line), radius, left)
+            lx, ly = arc_world(s_line, np.zeros_like(s_line), radius, left)
             for lane_i in range(markings.size - 1):
                 for offset in (0.0, 0.3):
                     d = np.full((1, k.size), 0.5 * (markings[lane_i] + markings[lane_i + 1]) + offset)
                     s = 60.0 + 25.0 * k[None, :]
-                    wx, wy = wrap(s, d, radius, left)
+                    wx, wy = arc_world(s, d, radius, left)
                     _, out = predict_in_world(predictor, wx, wy, np.c_[lx, ly].tolist(), markings)
                     px, py = best(out)
-                    _, pd = unwrap(px[:, -1], py[:, -1], radius, left)
+                    _, pd = arc_road(px[:, -1], py[:, -1], radius, left)
                     cvx, cvy = constant_velocity(wx, wy)
-                    _, cvd = unwrap(cvx[:, -1], cvy[:, -1], radius, left)
+                    _, cvd = arc_road(cvx[:, -1], cvy[:, -1], radius, left)
                     dev = lane_deviation_5s(pd, d[:, -1], markings)[0]
                     cv = lane_deviation_5s(cvd, d[:, -1], markings)[0]
                     side = "left" if left else "right"

@@ -11,18 +11,10 @@ import math
 import numpy as np
 
 from app.core.contract import DT_S, HISTORY_STEPS
+from benchmarks.arc import arc_world
 
 LANE_M = 3.6576
 MODEL_MARKINGS = [round(LANE_M * k, 4) for k in range(8)]  # the untrained model's road (tests/conftest.py)
-
-
-def arc_world(s, d, radius: float, left: bool = True):
-    """World (x, y) of road position (s along, d to the right of) a circular reference line that
-    starts at the origin heading +x and turns left (centre at (0, radius)) or right."""
-    s, d = np.asarray(s, dtype=np.float64), np.asarray(d, dtype=np.float64)
-    side = 1.0 if left else -1.0
-    r = radius + side * d  # right of a left turn is outward
-    return r * np.sin(s / radius), side * (radius - r * np.cos(s / radius))
 
 
 def arc_line(radius: float, length_m: float, spacing_m: float, left: bool = True) -> list[list[float]]:
