@@ -17,6 +17,15 @@ The count is also what tells the route whether its request is alone (app/batcher
 lone small request on the event loop rather than handing it to a worker): `RequestsInFlight` is
 shared by this middleware, which counts, and the route, which reads.
 
+With several server processes on the host (app/processes.py), `max_in_flight` is the host's
+limit, not each process's: every process counts its own requests in a slot of memory shared by
+all of them (`HostCounter`) and admits against the sum. Dividing the limit among the processes
+instead would refuse work on one process while another sits idle, since the kernel spreads
+connections, not load. Two processes deciding at the same instant may both admit the last place:
+the host is then over the limit by at most `processes - 1`, which bounds memory as well. The
+queue bounds (`refusal()`) stay each process's own: a request waits in the queue of the process
+that took it, so that queue's length and drain rate are what its wait depends on.
+
 A refusal is the service's usual 503 `overloaded` error with Retry-After. Other routes (health,
 metrics, model, the stream handshake) are never refused here: a probe must see an overloaded
 service as alive.
@@ -28,6 +37,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -40,28 +50,54 @@ CROWD_MEMORY_S = 0.5
 """After two requests were last in flight together, how long no request counts as alone, s."""
 
 
+class HostCounter(Protocol):
+    """Requests in flight on the whole host (app.processes.ProcessGroup): this process counts its
+    own, any process reads the sum."""
+
+    def enter(self) -> None: ...
+
+    def leave(self) -> None: ...
+
+    def in_flight(self) -> int: ...
+
+
 class RequestsInFlight:
     """POST /v1/predict requests admitted and not yet answered (touched on the event loop only),
-    and whether the one asking is alone: the sign that batching has nothing to gain for it."""
+    and whether the one asking is alone: the sign that batching has nothing to gain for it.
 
-    def __init__(self) -> None:
+    `host`: the count shared by the host's server processes, None for a process serving alone."""
+
+    def __init__(self, host: HostCounter | None = None) -> None:
         self._count = 0
         self._crowded_at = -math.inf  # time.monotonic() s when two or more were last in flight
+        self._host = host
 
     @property
     def count(self) -> int:
+        """This process's requests in flight."""
         return self._count
+
+    @property
+    def host_count(self) -> int:
+        """The host's requests in flight: every process's (this one's alone without a host)."""
+        return self._count if self._host is None else self._host.in_flight()
 
     def enter(self) -> None:
         self._count += 1
+        if self._host is not None:
+            self._host.enter()
         if self._count > 1:
             self._crowded_at = time.monotonic()
 
     def leave(self) -> None:
         self._count -= 1
+        if self._host is not None:
+            self._host.leave()
 
     async def alone(self) -> bool:
         """True if the caller's request is the only one in flight and has been for a while.
+
+        In this process: the other processes have event loops and workers of their own.
 
         Run from a request's task. Work run on the event loop because its request is alone holds
         back the requests whose bytes are waiting to be read, which are not counted yet; if each
@@ -98,7 +134,8 @@ class AdmissionMiddleware:
 
     @property
     def in_flight(self) -> int:
-        return self.requests.count
+        """Requests in flight against the limit: the host's."""
+        return self.requests.host_count
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["path"] != ADMITTED_PATH or scope["method"] != "POST":

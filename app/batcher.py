@@ -61,6 +61,8 @@ class _Job:
     mode_x: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
     mode_y: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
     time_s: np.ndarray | None = None  # (HORIZON_STEPS,) s
+    sigma_x: np.ndarray | None = None  # (N, 3, HORIZON_STEPS) m, once a batch brings spreads
+    sigma_y: np.ndarray | None = None  # (N, 3, HORIZON_STEPS) m
     failed: bool = False
 
     def __post_init__(self) -> None:
@@ -319,6 +321,11 @@ class Batcher:
                 job.mode_x[rows] = predictions.mode_x[span]
                 job.mode_y[rows] = predictions.mode_y[span]
                 job.time_s = predictions.time_s
+                if predictions.sigma_x is not None and predictions.sigma_y is not None:
+                    if job.sigma_x is None or job.sigma_y is None:
+                        job.sigma_x, job.sigma_y = np.empty_like(job.mode_x), np.empty_like(job.mode_y)
+                    job.sigma_x[rows] = predictions.sigma_x[span]
+                    job.sigma_y[rows] = predictions.sigma_y[span]
                 with self._cond:
                     job.remaining -= len(rows)
                     done = job.remaining == 0 and not job.failed
@@ -327,7 +334,9 @@ class Batcher:
 
     def _complete(self, job: _Job) -> None:
         assert job.time_s is not None
-        predictions = Predictions(job.probabilities, job.mode_x, job.mode_y, job.time_s)
+        predictions = Predictions(
+            job.probabilities, job.mode_x, job.mode_y, job.time_s, sigma_x=job.sigma_x, sigma_y=job.sigma_y
+        )
         try:
             with self.metrics.stage("serialise"):
                 result = job.finish(predictions)

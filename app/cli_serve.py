@@ -3,6 +3,10 @@
 Every option mirrors a field of app.settings.Settings (and so an environment variable
 TRAJPRED_<NAME>); an option given on the command line wins over the environment. `configure`
 stays cheap (argparse only) because the dispatcher builds every subcommand's parser at start-up.
+
+With `processes` 1 this process is the server, as it always was. With more, it becomes their
+supervisor (app/processes.py): it binds the port, loads the code once and forks the server
+processes, each of which runs `serve` on its own socket.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("model_version", str, "model version in the store (default: newest)"),
     ("intra_op_threads", int, "ONNX Runtime intra-op threads per call (default 1)"),
     ("inter_op_threads", int, "ONNX Runtime inter-op threads (default 1)"),
-    ("workers", int, "inference worker threads (default 2: one per core)"),
+    ("workers", int, "inference worker threads per server process (default 2)"),
+    ("processes", int, "server processes sharing the port (default: one per core this process may use; 1: no fork)"),
     ("max_batch_tracks", int, "most tracks per inference call (default 16)"),
     ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
     ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
@@ -82,10 +87,8 @@ def _problems(exc) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Starts the service and blocks until it is stopped (SIGINT / SIGTERM); returns the exit code."""
-    import uvicorn
     from pydantic import ValidationError
 
-    from app.service import create_app
     from app.settings import Settings
 
     given = {name: getattr(args, name) for name, _, _ in OPTIONS if getattr(args, name, None) is not None}
@@ -94,9 +97,45 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as exc:  # reported by app/cli.py's main, in one line on stderr
         raise SystemExit(f"invalid settings: {_problems(exc)}") from exc
 
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    log_format = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    if settings.processes > 1:
+        log_format = "%(asctime)s %(levelname)s [%(process)d] %(name)s: %(message)s"
+    logging.basicConfig(level=settings.log_level.upper(), format=log_format)
+    if settings.processes == 1:
+        return serve(settings)
+    return serve_processes(settings)
+
+
+def serve_processes(settings) -> int:
+    """settings.processes server processes on one port under a supervisor (app/processes.py)."""
+    from functools import partial
+
+    from app import processes
+
+    # Before anything imports the service's modules: multiprocess metrics are chosen when the
+    # first metric is made, and the shared block must exist before the fork.
+    group = processes.ProcessGroup.create(settings.processes)
+    try:
+        try:
+            sockets = processes.listen_sockets(settings.host, settings.port, settings.processes)
+        except OSError as exc:
+            raise SystemExit(f"cannot listen on {settings.host}:{settings.port}: {exc}") from exc
+        processes.preload()
+        supervisor = processes.Supervisor(group, sockets, partial(serve, settings), GRACEFUL_SHUTDOWN_S)
+        return supervisor.run()
+    finally:
+        group.close()
+
+
+def serve(settings, group=None, sock=None) -> int:
+    """One server process until SIGINT / SIGTERM: alone (group None), or one of a group's
+    processes on its listening socket. Returns the exit code."""
+    import uvicorn
+
+    from app.service import create_app
+
     config = uvicorn.Config(
-        create_app(settings),
+        create_app(settings, group=group),
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level,
@@ -121,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     # KeyboardInterrupt traceback). A graceful stop is a normal exit here: code 0.
     previous = {sig: signal.signal(sig, _raise_stopped) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        server.run()
+        server.run(sockets=None if sock is None else [sock])
     except _Stopped:
         pass
     finally:

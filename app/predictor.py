@@ -16,7 +16,7 @@ import numpy as np
 import onnxruntime as ort
 
 from app.core import contract, features, kinematics, road
-from app.core.manifest import load_manifest
+from app.core.manifest import ManifestError, load_manifest
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,12 @@ class Predictions:
     mode_x: np.ndarray  # (N, 3, H) m, lateral position of each intention's trajectory
     mode_y: np.ndarray  # (N, 3, H) m, longitudinal position
     time_s: np.ndarray  # (H,) s after the last observed step
+    # Models with spreads only (manifest.spread), else None. Per mode and step, a Gaussian on the
+    # position around (mode_x, mode_y): standard deviations in m, and in world coordinates the
+    # correlation of x and y (the road's axes turned into the world's); road-aligned it is 0.
+    sigma_x: np.ndarray | None = None  # (N, 3, H) m, of the lateral (road) or world x position
+    sigma_y: np.ndarray | None = None  # (N, 3, H) m, of the longitudinal (road) or world y position
+    rho_xy: np.ndarray | None = None  # (N, 3, H), in [-1, 1]; world coordinates only
 
     @property
     def best(self) -> np.ndarray:
@@ -54,13 +60,16 @@ def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort
 
 FeatureFn = Callable[[np.ndarray], np.ndarray]
 """A network as a function: features (B, T, F) float32 -> its output tensor (see the contract)."""
+TrajectoryFn = Callable[[np.ndarray], np.ndarray | tuple[np.ndarray, np.ndarray]]
+"""The trajectory network as a function: features (B, T, F) float32 -> outputs (B, H, 2), or
+(outputs, spreads (B, H, 2) m: sigma_y, sigma_x) for a model with spreads."""
 
 
 class PredictionPipeline:
     """The paper's pipeline around two networks given as functions (ONNX Runtime sessions when
     serving, PyTorch modules in the parity tests), so that both run the very same steps."""
 
-    def __init__(self, intention_fn: FeatureFn, trajectory_fn: FeatureFn, default_markings: np.ndarray):
+    def __init__(self, intention_fn: FeatureFn, trajectory_fn: TrajectoryFn, default_markings: np.ndarray):
         self._intention_fn = intention_fn
         self._trajectory_fn = trajectory_fn
         self.default_markings = road.validate_markings(default_markings)
@@ -82,21 +91,32 @@ class PredictionPipeline:
         # The intention network's input takes x_dev from the current lane's centre
         # (features.intention_features), which is keep's target: the same tensor.
         probabilities = self._intention_fn(per_intention[contract.KEEP]).astype(np.float64)
-        outputs = self._trajectories(per_intention, centres)
+        outputs = self._trajectories(per_intention, centres)  # (3, N, H, 2 or 4)
 
         a_y, x_dev = outputs[..., 0], outputs[..., 1]
         # y0, v0 (N,) broadcast over the modes of a_y (3, N, H).
         mode_y = kinematics.integrate_longitudinal(tracks.y[:, -1], tracks.v_y[:, -1], a_y, contract.DT_S)
         mode_x = kinematics.lateral_positions(x_dev, centres)
+        spreads = outputs.shape[-1] == 4
         return Predictions(
             probabilities=probabilities,
             mode_x=mode_x.transpose(1, 0, 2),
             mode_y=mode_y.transpose(1, 0, 2),
             time_s=self.time_s,
+            sigma_x=outputs[..., 3].transpose(1, 0, 2) if spreads else None,
+            sigma_y=outputs[..., 2].transpose(1, 0, 2) if spreads else None,
         )
 
+    def _run_trajectory(self, batch: np.ndarray) -> np.ndarray:
+        """(B, T, F) -> (B, H, 2) a_y, x_dev; or (B, H, 4) with sigma_y, sigma_x appended."""
+        result = self._trajectory_fn(batch)
+        if isinstance(result, tuple):
+            return np.concatenate(result, axis=-1)
+        return result
+
     def _trajectories(self, per_intention: np.ndarray, centres: np.ndarray) -> np.ndarray:
-        """(3, N, HORIZON_STEPS, 2) trajectory-network outputs for every (intention, track) pair.
+        """(3, N, HORIZON_STEPS, C) trajectory-network outputs for every (intention, track) pair:
+        C = 2 (a_y, x_dev), or 4 with the spreads (sigma_y, sigma_x) of a model that has them.
 
         per_intention: (3, N, T, F) float32 features of each pair; centres: (3, N) m, each pair's
         target-lane centre; both in INTENTIONS order, keep first. A change off the road is clamped
@@ -109,11 +129,13 @@ class PredictionPipeline:
         batch = per_intention.reshape((k * n,) + per_intention.shape[2:])
         changes_differ = centres[1:] != centres[0]  # (k - 1, N)
         if changes_differ.all():  # no vehicle in an edge lane: nothing to skip
-            return self._trajectory_fn(batch).astype(np.float64).reshape(k, n, contract.HORIZON_STEPS, 2)
+            result = self._run_trajectory(batch).astype(np.float64)
+            return result.reshape(k, n, contract.HORIZON_STEPS, result.shape[-1])
         distinct = np.concatenate([np.ones((1, n), dtype=bool), changes_differ]).ravel()
-        outputs = np.empty((k * n, contract.HORIZON_STEPS, 2))
-        outputs[distinct] = self._trajectory_fn(batch[distinct])
-        outputs = outputs.reshape(k, n, contract.HORIZON_STEPS, 2)
+        result = self._run_trajectory(batch[distinct])
+        outputs = np.empty((k * n, contract.HORIZON_STEPS, result.shape[-1]))
+        outputs[distinct] = result
+        outputs = outputs.reshape(k, n, contract.HORIZON_STEPS, result.shape[-1])
         for mode, differs in enumerate(changes_differ, start=1):
             outputs[mode, ~differs] = outputs[0, ~differs]
         return outputs
@@ -128,23 +150,35 @@ class Predictor(PredictionPipeline):
         self.model_dir = Path(model_dir)
         self.manifest = load_manifest(self.model_dir)
         options = session_options(intra_op_threads, inter_op_threads)
-        files = self.manifest["files"]
+        files = self.manifest.files
         intention = ort.InferenceSession(
-            str(self.model_dir / files["intention"]), options, providers=["CPUExecutionProvider"]
+            str(self.model_dir / files.intention), options, providers=["CPUExecutionProvider"]
         )
         trajectory = ort.InferenceSession(
-            str(self.model_dir / files["trajectory"]), options, providers=["CPUExecutionProvider"]
+            str(self.model_dir / files.trajectory), options, providers=["CPUExecutionProvider"]
         )
+        spread = self.manifest.spread
+        graph_outputs = [output.name for output in trajectory.get_outputs()]
+        for name in [contract.TRAJECTORY_OUTPUT] + ([spread.output] if spread else []):
+            if name not in graph_outputs:
+                raise ManifestError(f"{self.model_dir / files.trajectory}: no output {name!r} (it has {graph_outputs})")
+        if spread is None:
+            trajectory_fn: TrajectoryFn = lambda f: trajectory.run(  # noqa: E731
+                [contract.TRAJECTORY_OUTPUT], {contract.TRAJECTORY_INPUT: f}
+            )[0]
+        else:
+            names = [contract.TRAJECTORY_OUTPUT, spread.output]
+            trajectory_fn = lambda f: tuple(trajectory.run(names, {contract.TRAJECTORY_INPUT: f}))  # noqa: E731
         super().__init__(
             lambda f: intention.run([contract.INTENTION_OUTPUT], {contract.INTENTION_INPUT: f})[0],
-            lambda f: trajectory.run([contract.TRAJECTORY_OUTPUT], {contract.TRAJECTORY_INPUT: f})[0],
-            np.asarray(self.manifest["road"]["markings"], dtype=np.float64),
+            trajectory_fn,
+            np.asarray(self.manifest.road.markings, dtype=np.float64),
         )
 
     @property
     def name(self) -> str:
-        return str(self.manifest["name"])
+        return self.manifest.name
 
     @property
     def version(self) -> str:
-        return str(self.manifest["version"])
+        return self.manifest.version

@@ -34,7 +34,9 @@ def _rounded(values: np.ndarray) -> list:
 def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list[dict[str, Any]]:
     """One TrackPrediction dict per track, in the given order.
 
-    predictions: probabilities (N, 3), mode_x / mode_y (N, 3, H) m in INTENTIONS order, time_s (H,).
+    predictions: probabilities (N, 3), mode_x / mode_y (N, 3, H) m in INTENTIONS order, time_s (H,);
+    with spreads, sigma_x / sigma_y (N, 3, H) m (and rho_xy in world coordinates), which every
+    mode and the trajectory then carry; without, those keys are absent.
     """
     # Most probable first; a stable sort keeps the contract's class order between equal ones.
     order = np.argsort(-predictions.probabilities, axis=1, kind="stable").tolist()
@@ -42,16 +44,29 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
     mode_x = _rounded(predictions.mode_x)
     mode_y = _rounded(predictions.mode_y)
     t = _rounded(predictions.time_s)
+    # Per track and mode, the spread keys to add: {name: (3, H) lists}, empty without spreads.
+    spread_arrays = {
+        name: _rounded(values)
+        for name, values in (
+            ("sigma_x", predictions.sigma_x),
+            ("sigma_y", predictions.sigma_y),
+            ("rho_xy", predictions.rho_xy),
+        )
+        if values is not None
+    }
     out = []
     for i, track_id in enumerate(track_ids):
         p, xs, ys = probabilities[i], mode_x[i], mode_y[i]
-        modes = [{"intention": INTENTIONS[k], "probability": p[k], "x": xs[k], "y": ys[k]} for k in order[i]]
+        spreads = [{name: values[i][k] for name, values in spread_arrays.items()} for k in range(len(INTENTIONS))]
+        modes = [
+            {"intention": INTENTIONS[k], "probability": p[k], "x": xs[k], "y": ys[k], **spreads[k]} for k in order[i]
+        ]
         best = order[i][0]
         out.append(
             {
                 "track_id": track_id,
                 "intention": dict(zip(INTENTIONS, p, strict=True)),
-                "trajectory": {"t": t, "x": xs[best], "y": ys[best]},
+                "trajectory": {"t": t, "x": xs[best], "y": ys[best], **spreads[best]},
                 "modes": modes,
             }
         )

@@ -214,7 +214,31 @@ IntentionProbabilities = create_model(  # field names are the contract's classes
 )
 
 
-class Trajectory(BaseModel):
+SPREAD_NOTE = (
+    " Present only when the served model predicts spreads (`/v1/model`: `spread`); each step's "
+    "position is then a Gaussian around (x, y) with these standard deviations, and the modes together "
+    "a mixture weighted by their probabilities (README, 'How sure')."
+)
+
+
+class _Spreads(BaseModel):
+    sigma_x: Horizon | None = Field(
+        default=None,
+        description="Standard deviation of x per step, m (road-aligned: lateral)." + SPREAD_NOTE,
+    )
+    sigma_y: Horizon | None = Field(
+        default=None,
+        description="Standard deviation of y per step, m (road-aligned: longitudinal)." + SPREAD_NOTE,
+    )
+    rho_xy: Horizon | None = Field(
+        default=None,
+        description="World coordinates only: correlation of x and y per step, in [-1, 1] (the road's "
+        "along / across axes turned into the world's). Road-aligned answers leave it out: there x and y "
+        "are independent.",
+    )
+
+
+class Trajectory(_Spreads):
     """The most probable intention's trajectory."""
 
     t: Horizon = Field(description=f"s after the last observed step: {DT_S}, ..., {HORIZON_STEPS * DT_S:g}.")
@@ -222,7 +246,7 @@ class Trajectory(BaseModel):
     y: Horizon = Field(description="Longitudinal positions, m (to the millimetre).")
 
 
-class Mode(BaseModel):
+class Mode(_Spreads):
     """One intention's trajectory (times as in `trajectory.t`)."""
 
     intention: IntentionName
@@ -328,33 +352,6 @@ class Readiness(BaseModel):
     ready: bool
     reason: str | None = Field(description="Why not ready: loading, or the load error.")
     model: ModelRef | None
-
-
-class ModelManifest(BaseModel):
-    """The served model's manifest (model_store/<name>/<version>/manifest.json)."""
-
-    model_config = ConfigDict(
-        extra="allow",
-        json_schema_extra={
-            "examples": [
-                {
-                    "name": "dual_lstm",
-                    "version": "1",
-                    "contract": {"version": "1", "dt_s": DT_S, "history_steps": HISTORY_STEPS},
-                    "road": {"name": "i80", "markings": EXAMPLE_MARKINGS},
-                    "trained_on": {"kind": "ngsim", "description": "I-80, 70 % of vehicles"},
-                    "metrics": {"rmse_m": {"1s": 0.49, "5s": 5.79}},
-                }
-            ]
-        },
-    )
-
-    name: str
-    version: str
-    contract: dict[str, Any]
-    road: dict[str, Any]
-    trained_on: dict[str, Any]
-    metrics: dict[str, Any] = Field(default_factory=dict)
 
 
 ERROR_EXAMPLES: dict[int, tuple[str, dict[str, Any]]] = {

@@ -31,16 +31,17 @@ from app import render, security, world
 from app.admission import AdmissionMiddleware, RequestsInFlight
 from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, contract_mismatches
+from app.core.manifest import Manifest
 from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
 from app.metrics import Metrics, MetricsMiddleware
 from app.predictor import Predictions, Predictor
+from app.processes import ProcessGroup
 from app.schemas import (
     EXAMPLE_MARKINGS,
     EXAMPLE_X,
     EXAMPLE_Y,
     ErrorResponse,
     Health,
-    ModelManifest,
     PredictRequest,
     PredictResponse,
     Readiness,
@@ -60,7 +61,7 @@ WS_CLOSE_TRY_AGAIN_LATER = 1013  # RFC 6455 registry: the server cannot take the
 class PredictorLike(Protocol):
     """What the service needs of a predictor (app.predictor.Predictor, or a test double)."""
 
-    manifest: dict[str, Any]
+    manifest: Manifest
     default_markings: np.ndarray
 
     @property
@@ -73,12 +74,15 @@ class PredictorLike(Protocol):
 
 
 class Runtime:
-    """What the routes share: settings, metrics, and once loaded the predictor and its batcher."""
+    """What the routes share: settings, metrics, and once loaded the predictor and its batcher.
 
-    def __init__(self, settings: Settings, predictor: PredictorLike | None = None):
+    group: the host's server processes this one is one of (app/processes.py), None if alone."""
+
+    def __init__(self, settings: Settings, predictor: PredictorLike | None = None, group: ProcessGroup | None = None):
         self.settings = settings
-        self.metrics = Metrics()
-        self.requests_in_flight = RequestsInFlight()  # counted by AdmissionMiddleware
+        self.group = group
+        self.metrics = Metrics() if group is None else Metrics(group.metrics_dir, group.count)
+        self.requests_in_flight = RequestsInFlight(group)  # counted by AdmissionMiddleware
         self.predictor: PredictorLike | None = None
         self.batcher: Batcher | None = None
         self.not_ready_reason: str | None = "loading model"
@@ -119,6 +123,8 @@ class Runtime:
             batcher, self.batcher = self.batcher, None
             self.not_ready_reason = "shutting down"
             self.metrics.model_ready.set(0)
+            if self.group is not None:
+                self.group.set_ready(False)
             await asyncio.to_thread(batcher.close)
 
     async def _load(self) -> None:
@@ -137,7 +143,7 @@ class Runtime:
         self._serve(predictor)
 
     def _serve(self, predictor: PredictorLike) -> None:
-        problems = contract_mismatches(predictor.manifest.get("contract", {}))
+        problems = contract_mismatches(predictor.manifest.contract)
         if problems:
             self._refuse(f"model {predictor.name}/{predictor.version} breaks the contract: {'; '.join(problems)}")
             return
@@ -157,6 +163,8 @@ class Runtime:
         self.predictor, self.batcher, self.not_ready_reason = predictor, batcher, None
         self.metrics.model_ready.set(1)
         self.metrics.model_info.labels(predictor.name, predictor.version).set(1)
+        if self.group is not None:
+            self.group.set_ready(True)
         logger.info("serving model %s/%s with %d inference workers", predictor.name, predictor.version, s.workers)
 
     def _refuse(self, reason: str) -> None:
@@ -271,23 +279,28 @@ async def healthz() -> Health:
     responses={503: {"model": Readiness, "description": "Loading, or the model could not be served"}},
 )
 async def readyz(runtime: RuntimeDep) -> Response:
-    """200 once both networks are loaded and their manifest matches the code's contract."""
-    model = runtime.model_ref if runtime.ready else None
-    body = {"ready": runtime.ready, "reason": runtime.not_ready_reason, "model": model}
-    return JSONResponse(body, status_code=200 if runtime.ready else 503)
+    """200 once both networks are loaded and their manifest matches the code's contract (with
+    several server processes: in every one of them, since any may take the next request)."""
+    ready, reason = runtime.ready, runtime.not_ready_reason
+    group = runtime.group
+    if ready and group is not None and group.ready_count() < group.count:
+        ready, reason = False, f"{group.count - group.ready_count()} of {group.count} server processes not ready"
+    body = {"ready": ready, "reason": reason, "model": runtime.model_ref if runtime.ready else None}
+    return JSONResponse(body, status_code=200 if ready else 503)
 
 
 @router.get(
     "/v1/model",
     tags=["model"],
     summary="The served model's manifest",
-    response_model=ModelManifest,
+    response_model=Manifest,
     responses=error_responses(503),
 )
 async def model_manifest(runtime: ReadyRuntimeDep) -> Response:
-    """Name, version, contract, road, what it was trained on, metrics, export parity."""
+    """Name, version, contract, road, what it was trained on, metrics, export parity, and `spread`
+    when the model predicts per-step spreads (sigma_x, sigma_y in every answer)."""
     assert runtime.predictor is not None
-    return JSONResponse(runtime.predictor.manifest)
+    return Response(runtime.predictor.manifest.model_dump_json(exclude_none=True), media_type="application/json")
 
 
 @router.get("/metrics", tags=["health"], summary="Prometheus metrics", response_class=Response)
@@ -463,11 +476,14 @@ def _add_component_schemas(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
-def create_app(settings: Settings | None = None, predictor: PredictorLike | None = None) -> FastAPI:
+def create_app(
+    settings: Settings | None = None, predictor: PredictorLike | None = None, group: ProcessGroup | None = None
+) -> FastAPI:
     """The service. settings: default from the environment; predictor: serve this one instead of
-    loading settings' model (tests inject doubles here)."""
+    loading settings' model (tests inject doubles here); group: the server processes of the host
+    this one is one of (app/processes.py), None for a process serving alone."""
     settings = settings if settings is not None else get_settings()
-    runtime = Runtime(settings, predictor)
+    runtime = Runtime(settings, predictor, group)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -17,6 +17,7 @@ from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.core.manifest import MANIFEST_FILE
+from app.cpus import usable_cores
 
 REPO_MODEL_STORE = Path(__file__).resolve().parent.parent / "model_store"
 """The repository's model store, `model_store/<name>/<version>/`, found relative to the package."""
@@ -59,7 +60,17 @@ class Settings(BaseSettings):
     # speed (docs/PERFORMANCE.md, "Where the time goes").
     intra_op_threads: int = Field(default=1, ge=1, description="ONNX Runtime intra-op threads per call.")
     inter_op_threads: int = Field(default=1, ge=1, description="ONNX Runtime inter-op threads.")
-    workers: int = Field(default=2, ge=1, description="Inference worker threads.")
+    workers: int = Field(default=2, ge=1, description="Inference worker threads (of each server process).")
+    # Server processes on one port (app/processes.py): each has its own GIL, event loop, ONNX
+    # Runtime sessions and batcher, so the event loop's Python no longer caps the host at the 1.3
+    # cores one process used of two (docs/PERFORMANCE.md). The default counts the cores this
+    # process may use (affinity, cgroup quota: app/cpus.py), not the host's. 1: one process, no fork.
+    processes: int = Field(
+        default_factory=lambda: usable_cores(),  # looked up when called: tests replace it
+        ge=1,
+        le=64,
+        description="Server processes sharing the port; default: one per core this process may use.",
+    )
 
     # Micro-batching
     # 16: per track, ONNX Runtime is as fast from 8 to 32 tracks a call (0.25 ms with the three

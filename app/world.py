@@ -114,9 +114,31 @@ def _refusal(road: WorldRoad, d: float, x: float, y: float, markings: np.ndarray
 
 
 def predictions_to_world(road: WorldRoad, predictions: Predictions) -> Predictions:
-    """Predictions in the road frame (mode_x lateral, mode_y longitudinal) as world positions."""
-    x, y = road.line.to_world(predictions.mode_y, predictions.mode_x)
-    return Predictions(probabilities=predictions.probabilities, mode_x=x, mode_y=y, time_s=predictions.time_s)
+    """Predictions in the road frame (mode_x lateral, mode_y longitudinal) as world positions;
+    spreads, if any, as world standard deviations and the x-y correlation (to first order: the
+    road-frame Gaussian carried by the frame's derivatives at each predicted point)."""
+    s, d = predictions.mode_y, predictions.mode_x
+    x, y = road.line.to_world(s, d)
+    if predictions.sigma_x is None or predictions.sigma_y is None:
+        return Predictions(probabilities=predictions.probabilities, mode_x=x, mode_y=y, time_s=predictions.time_s)
+    along, across = road.line.world_axes(s, d)  # (N, 3, H, 2) each
+    sigma_s, sigma_d = predictions.sigma_y[..., None], predictions.sigma_x[..., None]
+    a, c = along * sigma_s, across * sigma_d  # the covariance's two factors: cov = a a^T + c c^T
+    var_x = a[..., 0] ** 2 + c[..., 0] ** 2
+    var_y = a[..., 1] ** 2 + c[..., 1] ** 2
+    cov_xy = a[..., 0] * a[..., 1] + c[..., 0] * c[..., 1]
+    sigma_x, sigma_y = np.sqrt(var_x), np.sqrt(var_y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = np.where(sigma_x * sigma_y > 0, cov_xy / (sigma_x * sigma_y), 0.0)
+    return Predictions(
+        probabilities=predictions.probabilities,
+        mode_x=x,
+        mode_y=y,
+        time_s=predictions.time_s,
+        sigma_x=sigma_x,
+        sigma_y=sigma_y,
+        rho_xy=np.clip(rho, -1.0, 1.0),
+    )
 
 
 def in_world(road: WorldRoad, finish: Callable[[Predictions], T]) -> Callable[[Predictions], T]:

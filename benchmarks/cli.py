@@ -7,6 +7,11 @@ set for the service (`goals` below), and is written to benchmarks/RESULTS.md wit
 the machine at its top.
 A benchmark, not a test: nothing here fails on a time.
 
+The service runs as `trajpred serve` would on the pinned cores: with its default of one server
+process per core it may use (`--processes N` to choose). The scenarios are written for the 2-core
+target (two processes); on more, the ones marked `scales` get proportionally more clients or
+connections, so that every process has as much to do. Both servers get the same load.
+
     trajpred bench                        # shipped model, 10 s per scenario: about 4 minutes
     trajpred bench --quick --model-dir D  # a smoke run of a few seconds per scenario
 """
@@ -17,22 +22,42 @@ import argparse
 import math
 import shlex
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"
 
 
+REFERENCE_PROCESSES = 2
+"""The server processes the scenarios' counts are written for: one per core of the 2-core target."""
+
+
 @dataclass(frozen=True)
 class Scenario:
     key: str
-    title: str
-    kind: str  # http | stream
-    concurrency: int = 1  # http: closed-loop clients; stream: connections
-    tracks: int = 1  # http: tracks per request; stream: tracks per connection
+    template: str  # the title, with {concurrency}, {tracks} and {rest_clients} filled in
+    kind: str  # http | stream | mixed (streams and REST clients at once)
+    concurrency: int = 1  # http: closed-loop clients; stream, mixed: connections
+    tracks: int = 1  # http: tracks per request; stream, mixed: tracks per connection
     ws_compression: str = "deflate"  # stream: what the client offers
     world: bool = False  # http: histories in world coordinates on a curve, with the request's road
+    rest_clients: int = 0  # mixed: closed-loop single-track REST clients beside the streams
+    scales: bool = False  # more clients / connections beyond REFERENCE_PROCESSES server processes
+
+    @property
+    def title(self) -> str:
+        return self.template.format(concurrency=self.concurrency, tracks=self.tracks, rest_clients=self.rest_clients)
+
+    def scaled(self, processes: int) -> Scenario:
+        """This scenario for a server of `processes` processes: as written up to
+        REFERENCE_PROCESSES, proportionally more clients and connections beyond (if it scales)."""
+        if not self.scales or processes <= REFERENCE_PROCESSES:
+            return self
+        factor = processes / REFERENCE_PROCESSES
+        return replace(
+            self, concurrency=math.ceil(self.concurrency * factor), rest_clients=math.ceil(self.rest_clients * factor)
+        )
 
 
 SCENARIOS = (
@@ -40,18 +65,42 @@ SCENARIOS = (
     # The same, in world coordinates: the conversion's cost beside the road-aligned p50, measured in
     # the same run (the service only: the naive baseline knows no roads).
     Scenario("single_world", "single-track POST /v1/predict in world coordinates, 1 client", "http", 1, 1, world=True),
-    Scenario("c32", "single-track POST /v1/predict, 32 concurrent clients", "http", 32, 1),
-    Scenario("batch64", "64-track POST /v1/predict, 4 concurrent clients", "http", 4, 64),
+    Scenario("c32", "single-track POST /v1/predict, {concurrency} concurrent clients", "http", 32, 1, scales=True),
+    Scenario(
+        "batch64", "{tracks}-track POST /v1/predict, {concurrency} concurrent clients", "http", 4, 64, scales=True
+    ),
     # Clients offer permessage-deflate as websockets and browsers do by default. The service
     # declines it (app/cli_serve.py: 83 ms a 200-track answer); the naive baseline, on uvicorn's
-    # defaults as a first version would be, accepts it.
+    # defaults as a first version would be, accepts it. One sensor of 200 tracks is one connection
+    # whatever the processes: it does not scale.
     Scenario("ws200", "WS /v1/stream, 1 connection x 200 tracks at 10 Hz", "stream", 1, 200),
-    Scenario("ws10x20", "WS /v1/stream, 10 connections x 20 tracks at 10 Hz", "stream", 10, 20),
+    Scenario(
+        "ws10x20",
+        "WS /v1/stream, {concurrency} connections x {tracks} tracks at 10 Hz",
+        "stream",
+        10,
+        20,
+        scales=True,
+    ),
+    # A host serving sensors and queries at once: the ws10x20 streams while closed-loop clients
+    # send single-track requests; each side's latency is measured over the same window.
+    Scenario(
+        "mixed",
+        "WS /v1/stream, {concurrency} connections x {tracks} tracks at 10 Hz, with {rest_clients} single-track "
+        "REST clients",
+        "mixed",
+        10,
+        20,
+        rest_clients=8,
+        scales=True,
+    ),
 )
-SERVERS = ("service", "baseline")
 STREAM_RATE_HZ = 10.0
 STREAM_GRACE_S = 1.0
 """A frame not answered within this long after the last frame was due counts as dropped."""
+MIXED_FILL_S = 2.0
+"""Mixed scenario: the REST side's extra warm-up, about the time the streams take to fill their
+windows before their first measured frame, so that both sides measure the same window."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -74,6 +123,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--log-dir", type=Path, default=None, help="server logs (default: a temporary directory)")
     parser.add_argument("--seed", type=int, default=1, help="seed of the generated tracks")
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="the service's server processes (default: its own, one per core of the pinned ones)",
+    )
 
 
 @dataclass
@@ -84,9 +139,15 @@ class ServerRun:
     results: dict[str, dict[str, Any]] = field(default_factory=dict)
     cpu: dict[str, dict[str, float]] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
-    peak_rss_bytes: int | None = None
+    peak_rss_bytes: int | None = None  # VmHWM summed over the server's processes
+    peak_pss_bytes: int | None = None  # the largest PSS sum sampled (after each scenario)
     ready_s: float | None = None
     allowed_cpus: str | None = None
+    processes: int = 1  # server processes serving the port
+    scale: int = REFERENCE_PROCESSES  # the process count the scenarios were scaled for
+
+    def scenarios(self) -> tuple[Scenario, ...]:
+        return tuple(s.scaled(self.scale) for s in SCENARIOS)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         args.duration_s, args.warmup_s = 1.0, 0.3
     try:
         model_dir = args.model_dir if args.model_dir is not None else Settings().resolve_model_dir()
-        manifest = load_manifest(model_dir)
+        manifest = as_dict(load_manifest(model_dir))
     except (ManifestError, ModelStoreError) as exc:
         hint = "" if args.model_dir is not None else " (the shipped model is not there yet: pass --model-dir)"
         print(f"trajpred bench: {exc}{hint}", file=sys.stderr)
@@ -115,7 +176,10 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="trajpred-bench-") as tmp:
         log_dir = args.log_dir if args.log_dir is not None else Path(tmp)
         context = describe_machine(client)
-        runs = [bench_server(name, model_dir, manifest, client, args, log_dir) for name in SERVERS]
+        service = bench_server("service", model_dir, manifest, client, args, log_dir, scale=None)
+        # The baseline gets the service's load: the same clients and connections.
+        baseline = bench_server("baseline", model_dir, manifest, client, args, log_dir, scale=service.scale)
+        runs = [service, baseline]
         context["load_after"] = _loadavg()
     report = render_report(command_line(), context, manifest, model_dir, runs, args, client)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -123,6 +187,11 @@ def run(args: argparse.Namespace) -> int:
     print(report)
     print(f"written to {args.out}")
     return 0
+
+
+def as_dict(manifest: Any) -> dict:
+    """A manifest as plain JSON data, whether load_manifest gave a dict or a pydantic model."""
+    return manifest.model_dump(mode="json") if hasattr(manifest, "model_dump") else dict(manifest)
 
 
 def command_line() -> str:
@@ -134,16 +203,26 @@ def command_line() -> str:
 
 
 def bench_server(
-    name: str, model_dir: Path, manifest: dict, client: str, args: argparse.Namespace, log_dir: Path
+    name: str,
+    model_dir: Path,
+    manifest: dict,
+    client: str,
+    args: argparse.Namespace,
+    log_dir: Path,
+    scale: int | None,
 ) -> ServerRun:
-    """Starts one server, runs every scenario against it, measures its memory, stops it."""
+    """Starts one server, runs every scenario against it (scaled for `scale` processes, None: its
+    own process count), measures its memory, stops it."""
     import resource
     import time
 
-    from benchmarks import load, server
+    from benchmarks import server
 
     port = server.free_port()
-    command = server.service_command(model_dir, port) if name == "service" else server.baseline_command(model_dir, port)
+    if name == "service":
+        command = server.service_command(model_dir, port, getattr(args, "processes", None))
+    else:
+        command = server.baseline_command(model_dir, port)
     process = server.ServerProcess(name, command, port, log_dir / f"{name}.log", server.usable_cores())
     out = ServerRun(name)
     print(f"[{name}] starting: {shlex.join(command)}", file=sys.stderr)
@@ -158,17 +237,18 @@ def bench_server(
             return out
         out.ready_s = time.monotonic() - started
         out.allowed_cpus = process.allowed_cpus()
+        out.processes = process.processes()
+        out.scale = out.processes if scale is None else scale
+        print(f"[{name}] {out.processes} server process(es), pids {process.pids()}", file=sys.stderr)
         markings = list(manifest["road"]["markings"])
-        for scenario in SCENARIOS:
+        for scenario in out.scenarios():
             if scenario.world and name != "service":
                 continue  # "—" in the table: nothing to compare with
             process.wait_idle()  # a backlog from the previous scenario is not this one's load
-            spec = scenario_spec(scenario, process, client, args, markings)
             before = (process.cpu_seconds(), server.machine_cpu_busy_seconds(), _children_cpu_s(resource))
             t0 = time.monotonic()
             try:
-                timeout = 240.0 + args.warmup_s + args.duration_s
-                out.results[scenario.key] = load.run_in_subprocess(spec, timeout_s=timeout)
+                out.results[scenario.key] = run_scenario(scenario, process, client, args, markings)
             except Exception as exc:  # recorded and shown; the other scenarios still run
                 out.errors[scenario.key] = f"{type(exc).__name__}: {str(exc).strip()[-600:]}"
                 print(f"[{name}] {scenario.key} failed: {out.errors[scenario.key]}", file=sys.stderr)
@@ -183,12 +263,38 @@ def bench_server(
             }
             summary = out.results.get(scenario.key, {})
             print(f"[{name}] {scenario.key}: {_one_line(summary)}", file=sys.stderr)
+            out.peak_pss_bytes = max(out.peak_pss_bytes or 0, process.pss_bytes())
         out.peak_rss_bytes = process.peak_rss_bytes()
     return out
 
 
+def run_scenario(scenario: Scenario, process, client: str, args: argparse.Namespace, markings: list) -> dict:
+    """One scenario's results; a mixed one runs its two load generators at once, each in its own
+    process, and returns both sides' results, prefixed `stream_` and `rest_`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from benchmarks import load
+
+    timeout = 240.0 + args.warmup_s + args.duration_s + MIXED_FILL_S
+    if scenario.kind != "mixed":
+        return load.run_in_subprocess(scenario_spec(scenario, process, client, args, markings), timeout_s=timeout)
+    streams = replace(scenario, kind="stream")
+    rest = replace(scenario, kind="http", concurrency=scenario.rest_clients, tracks=1)
+    rest_spec = {**scenario_spec(rest, process, client, args, markings), "warmup_s": args.warmup_s + MIXED_FILL_S}
+    with ThreadPoolExecutor(2) as pool:
+        stream_future = pool.submit(
+            load.run_in_subprocess, scenario_spec(streams, process, client, args, markings), timeout
+        )
+        rest_future = pool.submit(load.run_in_subprocess, rest_spec, timeout)
+        stream_result, rest_result = stream_future.result(), rest_future.result()
+    return {
+        **{f"stream_{k}": v for k, v in stream_result.items()},
+        **{f"rest_{k}": v for k, v in rest_result.items()},
+    }
+
+
 def scenario_spec(scenario: Scenario, process, client: str, args: argparse.Namespace, markings: list) -> dict:
-    """The load generator's spec for one scenario against one server."""
+    """The load generator's spec for one (http or stream) scenario against one server."""
     base = {"markings": markings, "seed": args.seed, "warmup_s": args.warmup_s, "duration_s": args.duration_s}
     if scenario.kind == "http":
         return {
@@ -219,6 +325,7 @@ def _children_cpu_s(resource) -> float:
 
 def _one_line(result: dict[str, Any]) -> str:
     keys = ("requests_per_s", "tracks_per_s", "p50_ms", "p99_ms", "frames", "late", "dropped")
+    keys = (*keys, *(f"stream_{k}" for k in keys[2:]), *(f"rest_{k}" for k in keys[:4]))
     return ", ".join(f"{k}={_fmt(result[k])}" for k in keys if k in result) or "no result"
 
 
@@ -358,7 +465,16 @@ ROWS = (
     Row("ws10x20", "frames late", "late", "frames", False),
     Row("ws10x20", "frames dropped", "dropped", "frames", False),
     Row("ws10x20", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
+    Row("mixed", "stream frame-to-answer p50", "stream_p50_ms", "ms", False),
+    Row("mixed", "stream frame-to-answer p99", "stream_p99_ms", "ms", False),
+    Row("mixed", "stream frames late", "stream_late", "frames", False),
+    Row("mixed", "stream frames dropped", "stream_dropped", "frames", False),
+    Row("mixed", "REST throughput", "rest_requests_per_s", "req/s", True),
+    Row("mixed", "REST p50", "rest_p50_ms", "ms", False),
+    Row("mixed", "REST p99", "rest_p99_ms", "ms", False),
 )
+FRAME_COUNTS = ("late", "dropped", "stream_late", "stream_dropped")
+"""Row keys counted in frames, shown as "k of n" beside the scenario's frames."""
 THROUGHPUT_KEYS = {
     "single": "requests_per_s",
     "c32": "requests_per_s",
@@ -367,6 +483,12 @@ THROUGHPUT_KEYS = {
     "ws10x20": "on_time_tracks_per_s",
 }
 SCENARIO_TITLES = {s.key: s.title for s in SCENARIOS}
+"""Titles at the reference scale (REFERENCE_PROCESSES processes); a run's own: `titles(run)`."""
+
+
+def titles(run: ServerRun) -> dict[str, str]:
+    """Scenario titles with the counts the run used."""
+    return {s.key: s.title for s in run.scenarios()}
 
 
 def _value(run: ServerRun, scenario: str, key: str) -> Any:
@@ -377,14 +499,20 @@ def _value(run: ServerRun, scenario: str, key: str) -> Any:
 
 def _cell(run: ServerRun, row: Row) -> str:
     value = _value(run, row.scenario, row.key)
-    if row.key in ("late", "dropped") and isinstance(value, int):
-        return f"{value:,} of {run.results[row.scenario]['frames']:,}"
+    if row.key in FRAME_COUNTS and isinstance(value, int):
+        frames = "stream_frames" if row.key.startswith("stream_") else "frames"
+        return f"{value:,} of {run.results[row.scenario][frames]:,}"
     return _fmt(value)
+
+
+MEMORY_GOAL_MB = 250.0
+"""The whole service, all its processes: judged on the largest PSS sum sampled (see render_report)."""
 
 
 def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | None, str]]:
     """(goal, met (None: not measured), measured value) for every goal set for the service: the
-    absolute ones, then per scenario 3 times the naive baseline's throughput at an equal or lower p99."""
+    absolute ones (issue 17's where they are set), then per scenario 3 times the naive baseline's
+    throughput at an equal or lower p99."""
 
     def v(scenario: str, key: str) -> Any:
         value = _value(service, scenario, key)
@@ -396,7 +524,19 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
     def at_least(value: Any, limit: float) -> bool | None:
         return None if value is None else value >= limit
 
+    def stream_goal(key: str) -> tuple[str, bool | None, str]:
+        p99, late, dropped, frames = (v(key, k) for k in ("p99_ms", "late", "dropped", "frames"))
+        met = None if p99 is None or late is None else p99 <= 50.0 and late == 0 and dropped == 0
+        return (
+            f"{title[key]}: frame-to-answer p99 ≤ 50 ms, no frame late or dropped",
+            met,
+            f"p99 {_fmt(p99)} ms, {_fmt(late)} late and {_fmt(dropped)} dropped of {_fmt(frames)}",
+        )
+
+    title = titles(service)
     flat_p50, world_p50 = v("single", "p50_ms"), v("single_world", "p50_ms")
+    memory = service.peak_pss_bytes
+    rss = service.peak_rss_bytes
     out = [
         ("single track: p50 ≤ 1.0 ms", at_most(v("single", "p50_ms"), 1.0), f"{_fmt(v('single', 'p50_ms'))} ms"),
         ("single track: p99 ≤ 2.5 ms", at_most(v("single", "p99_ms"), 2.5), f"{_fmt(v('single', 'p99_ms'))} ms"),
@@ -406,30 +546,24 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
             f"{_fmt(world_p50)} ms, ×{_fmt(_ratio(world_p50, flat_p50))}",
         ),
         (
-            "32 concurrent clients: ≥ 2,000 req/s",
-            at_least(v("c32", "requests_per_s"), 2000),
+            f"{title['c32']}: ≥ 2,500 req/s",
+            at_least(v("c32", "requests_per_s"), 2500),
             f"{_fmt(v('c32', 'requests_per_s'))} req/s",
         ),
-        ("32 concurrent clients: p99 ≤ 20 ms", at_most(v("c32", "p99_ms"), 20.0), f"{_fmt(v('c32', 'p99_ms'))} ms"),
+        (f"{title['c32']}: p99 ≤ 20 ms", at_most(v("c32", "p99_ms"), 20.0), f"{_fmt(v('c32', 'p99_ms'))} ms"),
         (
             "batched: ≥ 5,000 track predictions/s",
             at_least(v("batch64", "tracks_per_s"), 5000),
             f"{_fmt(v('batch64', 'tracks_per_s'))} track predictions/s",
         ),
+        stream_goal("ws200"),
+        stream_goal("ws10x20"),
         (
-            "streaming 200 tracks at 10 Hz: frame-to-answer p99 ≤ 50 ms",
-            at_most(v("ws200", "p99_ms"), 50.0),
-            f"{_fmt(v('ws200', 'p99_ms'))} ms",
-        ),
-        (
-            "streaming 200 tracks at 10 Hz: no frame dropped",
-            None if v("ws200", "dropped") is None else v("ws200", "dropped") == 0,
-            f"{_fmt(v('ws200', 'dropped'))} dropped, {_fmt(v('ws200', 'late'))} late of {_fmt(v('ws200', 'frames'))}",
-        ),
-        (
-            "server memory ≤ 200 MB resident (peak)",
-            None if service.peak_rss_bytes is None else service.peak_rss_bytes <= 200e6,
-            "—" if service.peak_rss_bytes is None else f"{service.peak_rss_bytes / 1e6:,.0f} MB",
+            f"whole service (all {service.processes} processes) ≤ {MEMORY_GOAL_MB:.0f} MB (peak PSS)",
+            None if memory is None else memory <= MEMORY_GOAL_MB * 1e6,
+            "—"
+            if memory is None
+            else f"{memory / 1e6:,.0f} MB PSS; peak RSS summed over the processes {_fmt(rss and rss / 1e6)} MB",
         ),
     ]
     for scenario, key in THROUGHPUT_KEYS.items():
@@ -446,7 +580,7 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
             p99_ok = s99 is not None and (b99 in (None, "failed") or s99 <= b99)
             met = ratio >= 3.0 and p99_ok
             text = f"×{_fmt(ratio)} throughput, p99 {_fmt(s99)} vs {_fmt(b99 if b99 != 'failed' else None)} ms"
-        out.append((f"≥ 3× the baseline, equal or lower p99: {SCENARIO_TITLES[scenario]}", met, text))
+        out.append((f"≥ 3× the baseline, equal or lower p99: {title[scenario]}", met, text))
     return out
 
 
@@ -482,6 +616,11 @@ def render_report(
         f"- Model: {manifest.get('name')}/{manifest.get('version')} from `{_shown(model_dir)}`{model_note}",
         f"- Servers pinned to cores {service.allowed_cpus} (service) and {baseline.allowed_cpus} (baseline) with "
         "taskset; each ran alone, the service first.",
+        f"- Service: {service.processes} server process(es) on one port ("
+        + ("`trajpred serve`'s default, one per core it may use" if args.processes is None else "`--processes`")
+        + f"), a supervisor above them when more than one; baseline: {baseline.processes} process. Scenarios "
+        f"scaled for {service.scale} processes (counts as written up to {REFERENCE_PROCESSES}; both servers get "
+        "the same load). Memory and CPU are the sums over a server's processes.",
         f"- Load generator: {context['client']} for REST, websockets {context['versions'].get('websockets')} for "
         "streams (offering permessage-deflate unless said otherwise), in processes "
         "of its own **on the same 2 cores as the server**: its CPU is taken from the server's (see the CPU table).",
@@ -500,20 +639,29 @@ def render_report(
         "| scenario | metric | service | baseline | service ÷ baseline |",
         "|---|---|---:|---:|---:|",
     ]
+    title = titles(service)
     for row in ROWS:
         s, b = _value(service, row.scenario, row.key), _value(baseline, row.scenario, row.key)
         ratio = _ratio(s, b) if isinstance(s, int | float) and isinstance(b, int | float) else None
-        ratio_text = "" if row.key in ("late", "dropped") else _fmt(ratio)
+        ratio_text = "" if row.key in FRAME_COUNTS else _fmt(ratio)
         lines.append(
-            f"| {SCENARIO_TITLES[row.scenario]} | {row.metric} ({row.unit}) | {_cell(service, row)} | "
+            f"| {title[row.scenario]} | {row.metric} ({row.unit}) | {_cell(service, row)} | "
             f"{_cell(baseline, row)} | {ratio_text} |"
         )
     rss = [None if r.peak_rss_bytes is None else r.peak_rss_bytes / 1e6 for r in runs]
-    lines.append(f"| server process | peak RSS (MB) | {_fmt(rss[0])} | {_fmt(rss[1])} | {_fmt(_ratio(*rss))} |")
+    pss = [None if r.peak_pss_bytes is None else r.peak_pss_bytes / 1e6 for r in runs]
+    lines.append(f"| server, all processes | peak RSS (MB) | {_fmt(rss[0])} | {_fmt(rss[1])} | {_fmt(_ratio(*rss))} |")
+    lines.append(f"| server, all processes | PSS (MB) | {_fmt(pss[0])} | {_fmt(pss[1])} | {_fmt(_ratio(*pss))} |")
     lines += [
         "",
         "Ratios above 1 are better for throughputs, below 1 for latencies. Latencies are the client's: from "
         "sending the request (or frame) to having read its whole answer.",
+        "",
+        "Memory: peak RSS is each process's peak resident set (VmHWM) summed over the server's processes, an "
+        "upper bound that counts every page the processes share (the modules a supervisor loaded before forking) "
+        "once per process; PSS counts a page shared by k processes 1/k in each, so its sum is what the server "
+        "occupies, as a memory cgroup counts it. PSS is the largest sum of /proc/PID/smaps_rollup sampled after "
+        "each scenario.",
         "",
         "## Goals",
         "",
@@ -530,7 +678,7 @@ def render_report(
         "| scenario | service: server | load generator | other | baseline: server | load generator | other |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for scenario in SCENARIOS:
+    for scenario in service.scenarios():
         cells = []
         for r in runs:
             c = r.cpu.get(scenario.key, {})

@@ -50,6 +50,8 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, dict[str, Any]]
     torch.set_num_threads(1)
 
     manifest = load_manifest(model_dir)
+    # JSON data whether load_manifest gives a dict or a pydantic model
+    manifest = manifest.model_dump(mode="json") if hasattr(manifest, "model_dump") else dict(manifest)
     networks = load_pytorch_networks(model_dir)
 
     def as_function(module: torch.nn.Module):

@@ -43,9 +43,11 @@ def usable_cores(wanted: Sequence[int] = DEFAULT_CORES) -> tuple[int, ...]:
     return tuple(chosen)
 
 
-def service_command(model_dir: Path, port: int) -> list[str]:
-    """`trajpred serve` on model_dir with its default settings (the console script's entry point)."""
-    return [sys.executable, "-m", "app.cli", "serve", "--model-dir", str(model_dir), "--port", str(port)]
+def service_command(model_dir: Path, port: int, processes: int | None = None) -> list[str]:
+    """`trajpred serve` on model_dir with its default settings (the console script's entry point);
+    processes: its --processes (default: the service's own, one per core it may use)."""
+    command = [sys.executable, "-m", "app.cli", "serve", "--model-dir", str(model_dir), "--port", str(port)]
+    return command if processes is None else [*command, "--processes", str(processes)]
 
 
 def baseline_command(model_dir: Path, port: int) -> list[str]:
@@ -64,7 +66,10 @@ def service_process(model_dir: Path, log_prefix: str) -> ServerProcess:
 class ServerProcess:
     """One server: `start()` pins it to `cores` from its first instruction (None: not pinned, as
     in the tests), `wait_ready()` polls /readyz, `peak_rss_bytes()` reads VmHWM, `stop()` sends
-    SIGTERM (SIGKILL after a timeout). The tests' real-server fixtures use it too."""
+    SIGTERM (SIGKILL after a timeout). The tests' real-server fixtures use it too.
+
+    A server of several processes (`trajpred serve --processes N`: a supervisor and its children)
+    is measured whole: memory, CPU time and file descriptors are summed over `pids()`."""
 
     def __init__(
         self, name: str, command: Sequence[str], port: int, log_path: Path, cores: Sequence[int] | None = None
@@ -119,38 +124,95 @@ class ServerProcess:
             time.sleep(0.1)
         raise ServerError(f"{self.name} not ready within {timeout_s} s:\n{self.log_tail()}")
 
-    def _status_field(self, key: str) -> str:
-        for line in Path(f"/proc/{self.pid}/status").read_text().splitlines():
+    def pids(self) -> list[int]:
+        """The server's pid, then its child processes' (the server processes under a supervisor)."""
+        try:
+            children = Path(f"/proc/{self.pid}/task/{self.pid}/children").read_text().split()
+        except OSError:
+            children = []
+        return [self.pid, *(int(c) for c in children)]
+
+    def _status_field(self, key: str, pid: int | None = None) -> str:
+        pid = self.pid if pid is None else pid
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith(key + ":"):
                 return line.split(":", 1)[1].strip()
-        raise ServerError(f"/proc/{self.pid}/status has no {key}")
+        raise ServerError(f"/proc/{pid}/status has no {key}")
 
     def _status_bytes(self, key: str) -> int:
-        value, unit = self._status_field(key).split()
-        assert unit == "kB", unit
-        return int(value) * 1024
+        """The sum of a /proc/PID/status field in kB over every process of the server, bytes."""
+        total = 0
+        for pid in self.pids():
+            try:
+                value, unit = self._status_field(key, pid).split()
+            except (OSError, ServerError):
+                continue  # a child that just ended
+            assert unit == "kB", unit
+            total += int(value) * 1024
+        return total
 
     def peak_rss_bytes(self) -> int:
-        """Peak resident set size so far (VmHWM), bytes."""
+        """Peak resident set size so far (VmHWM), bytes; with several processes the sum of their
+        peaks: an upper bound, as the peaks need not coincide and shared pages count in each."""
         return self._status_bytes("VmHWM")
 
     def rss_bytes(self) -> int:
-        """Resident set size now (VmRSS), bytes."""
+        """Resident set size now (VmRSS, summed over the server's processes), bytes."""
         return self._status_bytes("VmRSS")
 
+    def pss_bytes(self) -> int:
+        """Proportional set size now, summed over the server's processes, bytes: each page shared
+        by k processes counts 1/k in each, so the sum is the memory the server occupies."""
+        total = 0
+        for pid in self.pids():
+            try:
+                text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+            except OSError:
+                continue
+            for line in text.splitlines():
+                if line.startswith("Pss:"):
+                    total += int(line.split()[1]) * 1024
+                    break
+        return total
+
     def open_fds(self) -> int:
-        """File descriptors the server holds open now."""
-        return len(os.listdir(f"/proc/{self.pid}/fd"))
+        """File descriptors the server's processes hold open now, summed."""
+        total = 0
+        for pid in self.pids():
+            try:
+                total += len(os.listdir(f"/proc/{pid}/fd"))
+            except OSError:
+                continue
+        return total
 
     def allowed_cpus(self) -> str:
         """The cores the kernel lets the server run on, e.g. "0-1" (proof of the pinning)."""
         return self._status_field("Cpus_allowed_list")
 
     def cpu_seconds(self) -> float:
-        """User + system CPU time of all the server's threads so far, s."""
-        stat = Path(f"/proc/{self.pid}/stat").read_text()
-        fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "; comm may hold spaces
-        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
+        """User + system CPU time of all the server's threads so far, in all its processes, s."""
+        total = 0
+        for pid in self.pids():
+            try:
+                stat = Path(f"/proc/{pid}/stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "; comm may hold spaces
+            total += int(fields[11]) + int(fields[12])
+        return total / CLOCK_TICKS_PER_S
+
+    def processes(self) -> int:
+        """Server processes serving the port: `trajpred_processes` on /metrics, or 1 for a server
+        without it (the naive baseline)."""
+        try:
+            with urllib.request.urlopen(self.url + "/metrics", timeout=5.0) as r:
+                text = r.read().decode()
+        except (urllib.error.URLError, ConnectionError, TimeoutError, OSError):
+            return 1
+        for line in text.splitlines():
+            if line.startswith("trajpred_processes "):
+                return int(float(line.split()[1]))
+        return 1
 
     def wait_idle(self, max_s: float = 15.0, window_s: float = 0.25, busy_fraction: float = 0.05) -> float:
         """Waits until the server uses under busy_fraction of a core over window_s (a backlog from

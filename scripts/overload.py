@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seconds = min(args.seconds, 120.0)
     model_dir = args.model_dir or Settings().resolve_model_dir()  # what `trajpred serve` would serve
-    markings = load_manifest(model_dir)["road"]["markings"]
+    markings = load_manifest(model_dir).road.markings
 
     server = service_process(model_dir, "trajpred-overload-")
     with server:

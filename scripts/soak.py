@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seconds = min(max(args.seconds, 20.0), 3600.0)
     model_dir = args.model_dir or Settings().resolve_model_dir()  # what `trajpred serve` would serve
-    markings = load_manifest(model_dir)["road"]["markings"]
+    markings = load_manifest(model_dir).road.markings
 
     server = service_process(model_dir, "trajpred-soak-")
     with server:

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model-dir", type=Path, default=ROOT / "model_store" / "dual_lstm" / "4")
     p.add_argument("--requests", type=int, default=4000, help="requests of each kind (default 4,000)")
     args = p.parse_args(argv)
-    markings = list(load_manifest(args.model_dir)["road"]["markings"])
+    markings = list(load_manifest(args.model_dir).road.markings)
     bodies = {
         "road-aligned": load.request_bodies(1, 64, markings, seed=1),
         "world": load.request_bodies(1, 64, markings, seed=1, world=True),

@@ -8,13 +8,15 @@ import pytest
 I80_MARKINGS = [round(3.6576 * k, 4) for k in range(8)]
 
 
-def export_untrained_model(out_dir, seed: int = 0):
+def export_untrained_model(out_dir, seed: int = 0, spread: bool = False):
     """A real model directory with untrained weights: the fast stand-in for the shipped model.
 
+    spread: its trajectory network also predicts spreads (an untrained spread head).
     Returns (model_dir, intention_net, trajectory_net) so tests can compare with PyTorch.
     """
     import torch
 
+    from app.core.manifest import ModelDescription, RoadInfo, TrainedOn
     from training.export import write_model_dir
     from training.models import IntentionNet, TrajectoryNet
 
@@ -23,17 +25,17 @@ def export_untrained_model(out_dir, seed: int = 0):
     std = np.array([1.0, 0.5, 0.5, 1.5, 0.5, 0.5, 8.0, 1.0])
     intention = IntentionNet(mean, std).eval()
     trajectory = TrajectoryNet(mean, std, np.array([1.0, 1.0])).eval()
+    if spread:
+        trajectory.add_spread_head()
     rng = np.random.default_rng(seed)
     parity_inputs = (mean + std * rng.standard_normal((8, 50, 8))).astype(np.float32)
-    manifest = {
-        "name": "untrained",
-        "version": "test",
-        "road": {"name": "i80", "markings": I80_MARKINGS},
-        "normalisation": {"feature_mean": mean.tolist(), "feature_std": std.tolist()},
-        "trained_on": {"kind": "none", "description": "untrained weights, for tests only"},
-        "metrics": {},
-    }
-    model_dir = write_model_dir(out_dir, intention, trajectory, manifest, parity_inputs)
+    description = ModelDescription(
+        name="untrained",
+        version="test",
+        road=RoadInfo(name="i80", markings=I80_MARKINGS),
+        trained_on=TrainedOn(kind="none", description="untrained weights, for tests only"),
+    )
+    model_dir = write_model_dir(out_dir, intention, trajectory, description, parity_inputs)
     return model_dir, intention, trajectory
 
 
@@ -46,3 +48,9 @@ def untrained_model(tmp_path_factory):
 @pytest.fixture(scope="session")
 def untrained_model_dir(untrained_model):
     return untrained_model[0]
+
+
+@pytest.fixture(scope="session")
+def untrained_spread_model(tmp_path_factory):
+    """(model_dir, intention_net, trajectory_net) of an untrained model that predicts spreads."""
+    return export_untrained_model(tmp_path_factory.mktemp("model_store") / "untrained_spread" / "test", spread=True)

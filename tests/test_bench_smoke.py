@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from benchmarks.cli import ROWS, SCENARIO_TITLES, SCENARIOS
+from benchmarks.cli import ROWS, SCENARIO_TITLES, THROUGHPUT_KEYS
 
 pytestmark = pytest.mark.slow
 
@@ -48,6 +48,8 @@ def test_quick_bench_has_every_row_for_both_servers(client, untrained_model_dir,
     assert report.startswith("# Benchmark")
     assert "trajpred bench --quick" in report
     assert "CPU: " in report and "onnxruntime" in report and "torch" in report
+    processes = re.search(r"- Service: (\d+) server process", report)
+    assert processes and int(processes.group(1)) >= 1, report
 
     results = table_rows(report, "## Results")
     for row in ROWS:
@@ -55,9 +57,10 @@ def test_quick_bench_has_every_row_for_both_servers(client, untrained_model_dir,
         service, baseline = cells[0], cells[1]
         assert CELL.match(service) and CELL.match(baseline), (row, cells)
         assert service != "failed" and baseline != "failed", (row, cells, report)
-    rss = results[("server process", "peak RSS (MB)")]
-    assert all(re.match(r"^[\d,]+(\.\d+)?$", c) for c in rss[:2]), rss
+    for memory in ("peak RSS (MB)", "PSS (MB)"):  # summed over each server's processes
+        cells = results[("server, all processes", memory)]
+        assert all(re.match(r"^[\d,]+(\.\d+)?$", c) for c in cells[:2]), cells
 
     judged = table_rows(report, "## Goals")
-    assert len(judged) == 8 + len(SCENARIOS)  # the absolute goals, then 3x the baseline per scenario
+    assert len(judged) == 9 + len(THROUGHPUT_KEYS)  # the absolute goals, then 3x the baseline per scenario
     assert all(verdict in ("met", "**missed**", "not measured") for _, verdict in judged), judged

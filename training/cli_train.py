@@ -6,21 +6,12 @@ from __future__ import annotations
 import argparse
 
 from training.data.sources import add_data_option
+from training.model_dir import add_out_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_data_option(parser)
-    parser.add_argument(
-        "--out",
-        default=None,
-        help="model directory <store>/<name>/<version> (default: the next free version of model_store/dual_lstm)",
-    )
-    parser.add_argument("--force", action="store_true", help="replace --out if it exists")
-    parser.add_argument(
-        "--allow-dirty",
-        action="store_true",
-        help="train into the project's model_store from a tree with uncommitted changes (listed in the manifest)",
-    )
+    add_out_options(parser)
     parser.add_argument("--road", default=None, help="road of every file: i80 or us101 (default: from each file name)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the split and of training")
     parser.add_argument("--max-epochs", type=int, default=None)

@@ -15,7 +15,7 @@ import onnxruntime as ort
 
 from app.core import contract
 from app.predictor import PredictionPipeline, Predictions, Predictor, session_options
-from training import baselines, metrics
+from training import baselines, metrics, spread_metrics
 
 CHUNK = 4096  # windows per predictor call: bounded memory, batches large enough to be fast
 
@@ -26,13 +26,18 @@ def predict_windows(pipeline: PredictionPipeline, windows) -> Predictions:
     probabilities = np.empty((n, len(contract.INTENTIONS)))
     mode_x = np.empty((n, len(contract.INTENTIONS), contract.HORIZON_STEPS))
     mode_y = np.empty_like(mode_x)
+    sigma_x = sigma_y = None
     for road_index, markings in enumerate(windows.roads):
         rows = np.flatnonzero(windows.road_index == road_index)
         for start in range(0, rows.size, CHUNK):
             idx = rows[start : start + CHUNK]
             out = pipeline.predict(windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float))
             probabilities[idx], mode_x[idx], mode_y[idx] = out.probabilities, out.mode_x, out.mode_y
-    return Predictions(probabilities, mode_x, mode_y, pipeline.time_s)
+            if out.sigma_x is not None and out.sigma_y is not None:
+                if sigma_x is None or sigma_y is None:
+                    sigma_x, sigma_y = np.empty_like(mode_x), np.empty_like(mode_y)
+                sigma_x[idx], sigma_y[idx] = out.sigma_x, out.sigma_y
+    return Predictions(probabilities, mode_x, mode_y, pipeline.time_s, sigma_x=sigma_x, sigma_y=sigma_y)
 
 
 def no_intention_pipeline(predictor: Predictor) -> PredictionPipeline | None:
@@ -41,7 +46,7 @@ def no_intention_pipeline(predictor: Predictor) -> PredictionPipeline | None:
     With the intention fixed to keep, the pipeline's keep mode takes features relative to the
     current lane and places x_dev on its centre: exactly how the ablation was trained.
     """
-    file_name = predictor.manifest.get("ablations", {}).get("no_intention")
+    file_name = predictor.manifest.ablations.get("no_intention")
     if not file_name:
         return None
     session = ort.InferenceSession(
@@ -89,9 +94,39 @@ def anticipation_series(predictions: Predictions, event_windows, events) -> list
     return series
 
 
-def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tuple[dict, dict]:
+def spread_metrics_of(predictions: Predictions, truth, cv: tuple[np.ndarray, np.ndarray], cv_sigma) -> dict:
+    """training.spread_metrics' report of a model with spreads: truth the true future (x, y),
+    cv constant velocity's points (x, y), each (N, H) m; cv_sigma the spread fitted for it."""
+    assert predictions.sigma_x is not None and predictions.sigma_y is not None
+    return spread_metrics.spread_report(
+        predictions.probabilities,
+        predictions.mode_x,
+        predictions.mode_y,
+        predictions.sigma_x,
+        predictions.sigma_y,
+        truth[0],
+        truth[1],
+        (cv[0], cv[1], *cv_sigma),
+    )
+
+
+def _rows(predictions: Predictions, rows: np.ndarray) -> Predictions:
+    pick = lambda a: None if a is None else a[rows]  # noqa: E731
+    return Predictions(
+        predictions.probabilities[rows],
+        predictions.mode_x[rows],
+        predictions.mode_y[rows],
+        predictions.time_s,
+        sigma_x=pick(predictions.sigma_x),
+        sigma_y=pick(predictions.sigma_y),
+    )
+
+
+def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_windows=None) -> tuple[dict, dict]:
     """Metrics of the model and every baseline on test_windows; anticipation on event_windows,
-    whose event_id indexes into events (training.data.labels.LaneChangeEvent).
+    whose event_id indexes into events (training.data.labels.LaneChangeEvent). fit_windows: the
+    training split, on which constant velocity's Gaussian is fitted to score the model's spreads
+    against (test_windows themselves if not given).
 
     Returns (metrics, artefacts): metrics as written to metrics.json (one key per method with
     rmse_lon_m / rmse_lat_m / rmse_m at 1..5 s, the same on lane_change_windows, change_detection
@@ -126,6 +161,26 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tupl
         else {}
     )
 
+    # The spreads, where the model has them: NLL against constant velocity's fitted Gaussian,
+    # coverage, reliability; and minADE / minFDE over the modes for any model.
+    displacement = spread_metrics.displacement_report(
+        predictions.probabilities, predictions.mode_x, predictions.mode_y, *truth
+    )
+    spread_result = None
+    if predictions.sigma_x is not None:
+        fit = fit_windows if fit_windows is not None else test_windows
+        cv_fit = baselines.constant_velocity(fit.x_hist, fit.y_hist)
+        cv_sigma = spread_metrics.fitted_spread(fit.x_fut - cv_fit[0], fit.y_fut - cv_fit[1])
+        cv = trajectories["constant_velocity"]
+        spread_result = spread_metrics_of(predictions, truth, cv, cv_sigma)
+        if changing.any():
+            spread_result["lane_change_windows"] = spread_metrics_of(
+                _rows(predictions, changing),
+                (truth[0][changing], truth[1][changing]),
+                (cv[0][changing], cv[1][changing]),
+                cv_sigma,
+            )
+
     event_predictions = predict_windows(predictor, event_windows)
     series = anticipation_series(event_predictions, event_windows, events)
     true, best, ttc = test_windows.intention, predictions.best, test_windows.time_to_crossing_s
@@ -135,6 +190,8 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events) -> tupl
     result = {
         **methods,
         "lane_change_windows": {"windows": int(changing.sum()), **lane_change_methods},
+        "modes": displacement,
+        **({"spread": spread_result} if spread_result is not None else {}),
         "change_detection": {
             "within_s": metrics.CHANGE_WITHIN_S,
             **metrics.change_detection_report(change_truth, best != contract.KEEP),

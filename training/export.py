@@ -7,7 +7,6 @@ export never leaves a half-written model that the service could load.
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 import warnings
@@ -18,7 +17,21 @@ import onnxruntime as ort
 import torch
 
 from app.core import contract
-from app.core.manifest import INTENTION_FILE, MANIFEST_FILE, TRAJECTORY_FILE, load_manifest
+from app.core.manifest import (
+    INTENTION_FILE,
+    MANIFEST_FILE,
+    SPREAD_OUTPUT,
+    TRAJECTORY_FILE,
+    Files,
+    Manifest,
+    ModelDescription,
+    NetworkNormalisation,
+    Normalisation,
+    Parity,
+    Spread,
+    load_manifest,
+)
+from training.models import IntentionNet, TrajectoryNet, WithSpreads
 
 PYTORCH_FILE = "pytorch_state.pt"
 PARITY_ATOL = 1e-4
@@ -29,8 +42,8 @@ class ExportError(RuntimeError):
     """An exported graph disagrees with its PyTorch module, or the directory cannot be written."""
 
 
-def export_onnx(module: torch.nn.Module, path: Path, input_name: str, output_name: str) -> None:
-    """Writes `module` as ONNX with a dynamic batch axis on its input and output."""
+def export_onnx(module: torch.nn.Module, path: Path, input_name: str, output_names: list[str]) -> None:
+    """Writes `module` as ONNX with a dynamic batch axis on its input and every output."""
     module = module.eval()
     example = torch.zeros(2, contract.HISTORY_STEPS, contract.N_FEATURES)
     with warnings.catch_warnings():
@@ -42,38 +55,63 @@ def export_onnx(module: torch.nn.Module, path: Path, input_name: str, output_nam
             (example,),
             str(path),
             input_names=[input_name],
-            output_names=[output_name],
-            dynamic_axes={input_name: {0: "batch"}, output_name: {0: "batch"}},
+            output_names=output_names,
+            dynamic_axes={input_name: {0: "batch"}, **{name: {0: "batch"} for name in output_names}},
             opset_version=17,
             dynamo=False,
         )
 
 
 def parity_error(module: torch.nn.Module, path: Path, inputs: np.ndarray, input_name: str) -> float:
-    """Largest absolute difference between PyTorch and ONNX Runtime on inputs (B, T, F)."""
+    """Largest absolute difference between PyTorch and ONNX Runtime on inputs (B, T, F), over
+    every output of the graph (a spread-predicting trajectory graph has two)."""
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    onnx_out = session.run(None, {input_name: inputs.astype(np.float32)})[0]
+    onnx_outs = session.run(None, {input_name: inputs.astype(np.float32)})
     with torch.no_grad():
-        torch_out = module.eval()(torch.from_numpy(inputs.astype(np.float32))).numpy()
-    if onnx_out.shape != torch_out.shape:
-        raise ExportError(f"{path.name}: ONNX output shape {onnx_out.shape} != PyTorch {torch_out.shape}")
-    return float(np.max(np.abs(onnx_out - torch_out)))
+        torch_outs = module.eval()(torch.from_numpy(inputs.astype(np.float32)))
+    torch_outs = [torch_outs] if isinstance(torch_outs, torch.Tensor) else list(torch_outs)
+    if len(onnx_outs) != len(torch_outs):
+        raise ExportError(f"{path.name}: {len(onnx_outs)} ONNX outputs, PyTorch has {len(torch_outs)}")
+    worst = 0.0
+    for onnx_out, torch_out in zip(onnx_outs, (t.numpy() for t in torch_outs), strict=True):
+        if onnx_out.shape != torch_out.shape:
+            raise ExportError(f"{path.name}: ONNX output shape {onnx_out.shape} != PyTorch {torch_out.shape}")
+        worst = max(worst, float(np.max(np.abs(onnx_out - torch_out))))
+    return worst
+
+
+def _normalisation(intention_net: IntentionNet, trajectory_net: TrajectoryNet) -> Normalisation:
+    """The statistics both graphs apply inside, read back from their buffers."""
+    return Normalisation(
+        intention=NetworkNormalisation(
+            feature_mean=intention_net.normalise.mean.tolist(), feature_std=intention_net.normalise.std.tolist()
+        ),
+        trajectory=NetworkNormalisation(
+            feature_mean=trajectory_net.normalise.mean.tolist(),
+            feature_std=trajectory_net.normalise.std.tolist(),
+            output_scale=trajectory_net.output_scale.tolist(),
+        ),
+    )
 
 
 def write_model_dir(
     out_dir: str | Path,
-    intention_net: torch.nn.Module,
-    trajectory_net: torch.nn.Module,
-    manifest: dict,
+    intention_net: IntentionNet,
+    trajectory_net: TrajectoryNet,
+    description: ModelDescription,
     parity_inputs: np.ndarray,
-    ablations: dict[str, torch.nn.Module] | None = None,
+    ablations: dict[str, TrajectoryNet] | None = None,
+    spread_calibration: dict | None = None,
 ) -> Path:
     """Exports both networks into out_dir with their manifest; replaces an existing out_dir.
 
-    manifest: every field except contract, files and parity, which are filled in here.
+    description: what training knows (name, version, data, run); the contract, files,
+    normalisation, spread and parity are filled in here from the networks themselves.
     parity_inputs: (B, T, F) real feature windows (several batch sizes are checked from them).
     ablations: trajectory-shaped networks kept for evaluation only (the service ignores them),
     written as ablation_<name>.onnx and listed in the manifest.
+    spread_calibration: how the trajectory net's spreads were calibrated (training.spread), for
+    the manifest; only with a spread head.
     """
     ablations = ablations or {}
     out_dir = Path(out_dir)
@@ -81,30 +119,41 @@ def write_model_dir(
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         parity = {}
-        traj_names = (contract.TRAJECTORY_INPUT, contract.TRAJECTORY_OUTPUT)
+        outputs = [contract.TRAJECTORY_OUTPUT]
+        trajectory_graph: torch.nn.Module = trajectory_net
+        if trajectory_net.has_spread:
+            outputs.append(SPREAD_OUTPUT)
+            trajectory_graph = WithSpreads(trajectory_net)
         networks = [
-            ("intention", intention_net, INTENTION_FILE, contract.INTENTION_INPUT, contract.INTENTION_OUTPUT),
-            ("trajectory", trajectory_net, TRAJECTORY_FILE, *traj_names),
-        ] + [(name, module, f"ablation_{name}.onnx", *traj_names) for name, module in ablations.items()]
-        for role, module, file_name, in_name, out_name in networks:
+            ("intention", intention_net, INTENTION_FILE, contract.INTENTION_INPUT, [contract.INTENTION_OUTPUT]),
+            ("trajectory", trajectory_graph, TRAJECTORY_FILE, contract.TRAJECTORY_INPUT, outputs),
+        ] + [
+            (name, module, f"ablation_{name}.onnx", contract.TRAJECTORY_INPUT, [contract.TRAJECTORY_OUTPUT])
+            for name, module in ablations.items()
+        ]
+        for role, module, file_name, in_name, out_names in networks:
             path = staging / file_name
-            export_onnx(module, path, in_name, out_name)
+            export_onnx(module, path, in_name, out_names)
             # Batch sizes other than the export's prove the batch axis really is dynamic.
             worst = max(parity_error(module, path, parity_inputs[:b], in_name) for b in (1, 3, len(parity_inputs)))
             if not worst <= PARITY_ATOL:
                 raise ExportError(f"{role}: ONNX differs from PyTorch by {worst:.2e} (> {PARITY_ATOL:.0e})")
             parity[role] = worst
-        full = dict(manifest)
-        full["contract"] = contract.contract_dict()
-        full["files"] = {"intention": INTENTION_FILE, "trajectory": TRAJECTORY_FILE}
-        full["ablations"] = {name: f"ablation_{name}.onnx" for name in ablations}
         # The PyTorch weights too, for offline comparison and fine-tuning; the service never reads them.
         states = {"intention": intention_net.state_dict(), "trajectory": trajectory_net.state_dict()}
         states.update({name: module.state_dict() for name, module in ablations.items()})
         torch.save(states, staging / PYTORCH_FILE)
-        full["pytorch_weights"] = PYTORCH_FILE
-        full["parity"] = {"max_abs_diff": parity, "atol": PARITY_ATOL, "windows": int(len(parity_inputs))}
-        (staging / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
+        manifest = Manifest(
+            **dict(description),
+            normalisation=_normalisation(intention_net, trajectory_net),
+            contract=contract.contract_dict(),
+            files=Files(intention=INTENTION_FILE, trajectory=TRAJECTORY_FILE),
+            ablations={name: f"ablation_{name}.onnx" for name in ablations},
+            pytorch_weights=PYTORCH_FILE,
+            parity=Parity(max_abs_diff=parity, atol=PARITY_ATOL, windows=int(len(parity_inputs))),
+            spread=Spread(calibration=spread_calibration or {}) if trajectory_net.has_spread else None,
+        )
+        (staging / MANIFEST_FILE).write_text(manifest.to_json())
         load_manifest(staging)  # the service's own check, before anything is moved into place
         if out_dir.exists():
             retired = out_dir.with_name(f".{out_dir.name}.old")
@@ -120,21 +169,19 @@ def write_model_dir(
     return out_dir
 
 
-def update_manifest(model_dir: str | Path, fields: dict) -> None:
-    """Adds or replaces top-level manifest fields (e.g. metrics), atomically, and re-checks it."""
+def update_manifest(model_dir: str | Path, **fields) -> Manifest:
+    """Replaces top-level manifest fields (e.g. metrics=...), atomically, re-checked by the type."""
     path = Path(model_dir) / MANIFEST_FILE
-    manifest = json.loads(path.read_text())
-    manifest.update(fields)
+    manifest = load_manifest(model_dir)
+    updated = Manifest.model_validate({**manifest.model_dump(), **fields})
     tmp = path.with_name(f".{MANIFEST_FILE}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.write_text(updated.to_json())
     tmp.replace(path)
-    load_manifest(model_dir)
+    return load_manifest(model_dir)
 
 
 def load_pytorch_networks(model_dir: str | Path) -> dict[str, torch.nn.Module]:
     """The PyTorch modules of an exported model, by role (intention, trajectory, ablations)."""
-    from training.models import IntentionNet, TrajectoryNet
-
     states = torch.load(Path(model_dir) / PYTORCH_FILE, weights_only=True)
     zeros, ones = np.zeros(contract.N_FEATURES), np.ones(contract.N_FEATURES)
     modules = {}
@@ -143,6 +190,8 @@ def load_pytorch_networks(model_dir: str | Path) -> dict[str, torch.nn.Module]:
             module = IntentionNet(zeros, ones)
         else:
             module = TrajectoryNet(zeros, ones, np.ones(2))
+            if "spread_head.weight" in state:
+                module.add_spread_head()
             # Models saved before the velocity skip existed used the position-only skip.
             state.setdefault("lateral_skip_time_s", module.lateral_skip_time_s.clone())
         module.load_state_dict(state)

@@ -51,6 +51,21 @@ def code_revision(root: Path = PROJECT_ROOT) -> Revision:
     return Revision(head.stdout.strip(), changed)
 
 
+def add_out_options(parser) -> None:
+    """--out, --force and --allow-dirty: where a command that writes a model writes it (choose_out_dir)."""
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="model directory <store>/<name>/<version> (default: the next free version of model_store/dual_lstm)",
+    )
+    parser.add_argument("--force", action="store_true", help="replace --out if it exists")
+    parser.add_argument(
+        "--allow-dirty",
+        action="store_true",
+        help="write into the project's model_store from a tree with uncommitted changes (listed in the manifest)",
+    )
+
+
 def next_version(store: Path, name: str = DEFAULT_NAME) -> Path:
     """store/name/<1 + the largest integer version there> (1 if there is none)."""
     versions = [int(p.name) for p in (store / name).glob("*") if p.is_dir() and p.name.isdigit()]

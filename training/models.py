@@ -12,6 +12,11 @@ import torch
 from torch import nn
 
 from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, N_FEATURES, TRAJECTORY_OUTPUTS, X_DEV, X_DEV_DOT
+from app.core.manifest import SPREAD_COLUMNS
+
+LOG_SPREAD_RANGE = (-7.0, 5.0)
+"""Bounds of the spread head's log-sigma (before calibration): 1 mm to 148 m. exp() of an
+unbounded linear output could overflow to inf on a far-out input, and a NaN answer helps no one."""
 
 
 class _Normaliser(nn.Module):
@@ -55,6 +60,10 @@ class TrajectoryNet(nn.Module):
     straight-line extrapolation, which is what it has to beat in the first seconds of a change,
     rather than re-deriving the product of a speed and a time from normalised features.
     output_scale (2,) brings the dense layer's unit-scale outputs to physical units.
+
+    With a spread head (add_spread_head, trained after the rest by training.spread), the same last
+    hidden state also gives, per future step, the standard deviation of the longitudinal and
+    lateral position around the point: the dense output grows from 2 to 4 numbers per step.
     """
 
     def __init__(
@@ -74,16 +83,59 @@ class TrajectoryNet(nn.Module):
         # position-only skip. A buffer, so a saved state says which skip its weights were trained with.
         skip_time = skip_times(velocity_skip)
         self.register_buffer("lateral_skip_time_s", torch.as_tensor(skip_time, dtype=torch.float32))
+        self.spread_head: nn.Linear | None = None
+
+    @property
+    def has_spread(self) -> bool:
+        return self.spread_head is not None
+
+    def add_spread_head(self) -> None:
+        """Adds the spread head: a dense layer from the last hidden state to (H, 2) log-sigmas,
+        and spread_scale (H, 2), the per-step calibration factors (ones until calibrated)."""
+        hidden = self.lstm.hidden_size
+        self.spread_head = nn.Linear(hidden, HORIZON_STEPS * len(SPREAD_COLUMNS))
+        self.register_buffer("spread_scale", torch.ones(HORIZON_STEPS, len(SPREAD_COLUMNS)))
+
+    def last_hidden(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, T, F) raw features -> (B, hidden) the LSTM's state after the last observed step."""
+        hidden_states, _ = self.lstm(self.normalise(features))
+        return hidden_states[:, -1]
+
+    def spreads_from_hidden(self, hidden: torch.Tensor) -> torch.Tensor:
+        """(B, hidden) -> (B, HORIZON_STEPS, 2) m: sigma of y (longitudinal), sigma of x (lateral)."""
+        assert self.spread_head is not None, "no spread head"
+        log_sigma = self.spread_head(hidden).reshape(-1, HORIZON_STEPS, len(SPREAD_COLUMNS))
+        return torch.exp(torch.clamp(log_sigma, *LOG_SPREAD_RANGE)) * self.spread_scale
+
+    def forward_with_spreads(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, T, F) raw features -> (outputs (B, H, 2) as forward, spreads (B, H, 2) m)."""
+        hidden = self.last_hidden(features)
+        return self.outputs_from_hidden(hidden, features), self.spreads_from_hidden(hidden)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """(B, T, F) raw features -> (B, HORIZON_STEPS, 2) with [..., 0] a_y, [..., 1] x_dev."""
-        hidden_states, _ = self.lstm(self.normalise(features))
-        raw = self.head(hidden_states[:, -1]).reshape(-1, HORIZON_STEPS, len(TRAJECTORY_OUTPUTS))
+        return self.outputs_from_hidden(self.last_hidden(features), features)
+
+    def outputs_from_hidden(self, hidden: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """The dense layer and the skip: (B, hidden) and the raw (B, T, F) -> (B, H, 2)."""
+        raw = self.head(hidden).reshape(-1, HORIZON_STEPS, len(TRAJECTORY_OUTPUTS))
         raw = raw * self.output_scale
         last_x_dev = features[:, -1, X_DEV].unsqueeze(-1)
         last_x_dev_dot = features[:, -1, X_DEV_DOT].unsqueeze(-1)
         skip = last_x_dev + last_x_dev_dot * self.lateral_skip_time_s
         return torch.stack((raw[..., 0], raw[..., 1] + skip), dim=-1)
+
+
+class WithSpreads(nn.Module):
+    """A spread-predicting TrajectoryNet as the exported graph sees it: both outputs at once."""
+
+    def __init__(self, net: TrajectoryNet):
+        super().__init__()
+        assert net.has_spread, "no spread head"
+        self.net = net
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.net.forward_with_spreads(features)
 
 
 def skip_times(velocity_skip: bool) -> np.ndarray:

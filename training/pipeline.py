@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from app.core.contract import INTENTIONS, KEEP, LEFT, RIGHT
-from app.core.manifest import load_manifest
+from app.core.manifest import DataSplit, ModelDescription, RoadInfo, TrainedOn, Training, load_manifest
 from training import plots
 from training.calibrate import apply_shift, choose_shift, log_prior_ratio
 from training.data.labels import LabelConfig
@@ -20,10 +20,11 @@ from training.data.stats import dataset_statistics
 from training.data.windows import WindowConfig, WindowSet
 from training.datasets import SPLIT_FRACTIONS, describe_data, load_splits
 from training.evaluate import evaluate, write_metrics
-from training.export import update_manifest, write_model_dir
+from training.export import load_pytorch_networks, update_manifest, write_model_dir
 from training.model_dir import Revision, code_revision
-from training.prepare import network_inputs
+from training.prepare import NetworkInputs, network_inputs
 from training.report import render, write_report
+from training.spread import SpreadConfig, calibrate_scale, fit_spread_head, frozen_errors
 from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
 
 REPORT_DIR = "report"
@@ -101,6 +102,7 @@ def train_and_export(
     intention_summary["prior_shift"] = calibration
     print(f"intention prior shift: alpha {calibration['alpha']} (val macro-F1 {calibration['val_macro_f1']})")
     trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
+    spread_summary = train_spread(trajectory_net, inputs["train"], inputs["val"], seed, log) if config.spread else None
     ablation_net, ablation_summary = train_trajectory(inputs["train"], inputs["val"], config, log, with_intention=False)
 
     roads = {r.road.name: list(r.road.markings) for r in splits.recordings}
@@ -109,41 +111,148 @@ def train_and_export(
     road_name, markings = next(iter(roads.items()))
     trained_on = describe_data(data)
     trained_on["statistics"] = dataset_statistics(splits.recordings, splits.windows, splits.events)
-    manifest = {
-        "name": out_dir.parent.name,
-        "version": out_dir.name,
-        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "code_revision": revision.label,
-        **({"uncommitted_changes": list(revision.uncommitted)} if revision.uncommitted else {}),
-        "road": {"name": road_name, "markings": markings},
-        "normalisation": {
-            "note": "applied inside both ONNX graphs; inputs are raw features",
-            "intention": {
-                "feature_mean": intention_net.normalise.mean.tolist(),
-                "feature_std": intention_net.normalise.std.tolist(),
-            },
-            "trajectory": {
-                "feature_mean": trajectory_net.normalise.mean.tolist(),
-                "feature_std": trajectory_net.normalise.std.tolist(),
-                "output_scale": trajectory_net.output_scale.tolist(),
-            },
-        },
-        "trained_on": trained_on,
-        "training": {
-            "config": dataclasses.asdict(config),
-            "windows": dataclasses.asdict(window_config),
-            "intention": intention_summary,
-            "trajectory": trajectory_summary,
-            "no_intention": ablation_summary,
-            "wall_time_s": round(time.monotonic() - started, 1),
-            "command": command,
-        },
-        "data_split": {"seed": seed, "fractions": list(SPLIT_FRACTIONS), "by": "vehicle", "counts": counts},
-        "metrics": {},
-    }
+    description = ModelDescription(
+        name=out_dir.parent.name,
+        version=out_dir.name,
+        created=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        code_revision=revision.label,
+        uncommitted_changes=list(revision.uncommitted),
+        road=RoadInfo(name=road_name, markings=markings),
+        trained_on=TrainedOn(**trained_on),
+        training=Training(
+            config=dataclasses.asdict(config),
+            windows=dataclasses.asdict(window_config),
+            intention=intention_summary,
+            trajectory=trajectory_summary,
+            no_intention=ablation_summary,
+            spread=spread_summary,
+            wall_time_s=round(time.monotonic() - started, 1),
+            command=command,
+        ),
+        data_split=DataSplit(seed=seed, fractions=list(SPLIT_FRACTIONS), counts=counts),
+    )
     parity_inputs = inputs["val"].trajectory_features[:64]
-    write_model_dir(out_dir, intention_net, trajectory_net, manifest, parity_inputs, {"no_intention": ablation_net})
+    write_model_dir(
+        out_dir,
+        intention_net,
+        trajectory_net,
+        description,
+        parity_inputs,
+        {"no_intention": ablation_net},
+        spread_calibration=spread_summary["calibration"] if spread_summary else None,
+    )
     shutil.move(str(log_path), out_dir / TRAINING_LOG)
+    print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
+    if evaluate:
+        evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)
+    return out_dir
+
+
+def train_spread(
+    trajectory_net,
+    train: NetworkInputs,
+    val: NetworkInputs,
+    seed: int,
+    log=None,
+    calibration: tuple[NetworkInputs, str] | None = None,
+    rule: str = "nll",
+) -> dict:
+    """Adds the spread head to a trained trajectory network, fits it on the training windows'
+    errors and calibrates it on the validation windows (training.spread); returns the summary,
+    its "calibration" part for the manifest's spread section.
+
+    calibration: (windows, what they are) to calibrate on instead of val, e.g. a user's own
+    recordings; the head is still fitted and stopped on train and val. rule: training.spread's
+    CALIBRATION_RULES."""
+    started = time.monotonic()
+    train_errors, val_errors = frozen_errors(trajectory_net, train), frozen_errors(trajectory_net, val)
+    summary = fit_spread_head(trajectory_net, train_errors, val_errors, SpreadConfig(seed=seed), log)
+    if calibration is None:
+        summary["calibration"] = calibrate_scale(trajectory_net, val_errors, rule)
+    else:
+        windows, described = calibration
+        summary["calibration"] = calibrate_scale(trajectory_net, frozen_errors(trajectory_net, windows), rule)
+        summary["calibration"]["on"] = f"{described} ({len(windows)} windows)"
+    summary["wall_time_s"] = round(time.monotonic() - started, 1)
+    print(
+        f"spread head: val NLL {summary['val_nll_per_number']:.3f} per number "
+        f"(constant spread {summary['val_nll_constant_spread']:.3f}), "
+        f"calibration ({summary['calibration']['rule']}) worst coverage miss "
+        f"{summary['calibration']['worst_coverage_miss']}"
+    )
+    return summary
+
+
+def add_spread_and_export(
+    model_dir: str | Path,
+    data: list[str],
+    out_dir: str | Path,
+    road: str | None = None,
+    command: str = "",
+    evaluate: bool = True,
+    revision: Revision | None = None,
+    calibrate_on: list[str] | None = None,
+    rule: str = "nll",
+) -> Path:
+    """A copy of an exported model whose trajectory network also predicts spreads: the same
+    networks and points, a spread head fitted on the same training vehicles (the split remade
+    from the model's manifest) and calibrated on its validation vehicles, or on every window of
+    the recordings calibrate_on (the manifest then says which). Written to out_dir."""
+    started = time.monotonic()
+    model_dir, out_dir = Path(model_dir), Path(out_dir)
+    manifest = load_manifest(model_dir)
+    if manifest.training is None or manifest.data_split is None:
+        raise SystemExit(f"{model_dir}: its manifest has no training windows or data split to remake")
+    if manifest.has_spread:
+        raise SystemExit(f"{model_dir}: already predicts spreads")
+    revision = revision or code_revision()
+    torch.set_num_threads(int(manifest.training.config.get("threads", 2)))
+    splits = load_splits(data, road, window_config_from(manifest.training.windows), manifest.data_split.seed)
+    counts = split_counts(splits.windows)
+    if counts != manifest.data_split.counts:
+        raise SystemExit(
+            f"the data given do not remake {model_dir}'s split ({counts} windows, its manifest has "
+            f"{manifest.data_split.counts}): give the files it was trained on"
+        )
+    inputs = {name: network_inputs(splits.windows[name]) for name in ("train", "val")}
+    networks = load_pytorch_networks(model_dir)
+    trajectory_net = networks.pop("trajectory")
+    intention_net = networks.pop("intention")
+    calibration = None
+    if calibrate_on:
+        window_config = window_config_from(manifest.training.windows)
+        other = load_splits(calibrate_on, road, window_config, manifest.data_split.seed)
+        every = WindowSet.concatenate(list(other.windows.values()))
+        calibration = (network_inputs(every), f"every vehicle of {describe_data(calibrate_on)['description']}")
+    spread_summary = train_spread(
+        trajectory_net, inputs["train"], inputs["val"], manifest.data_split.seed, calibration=calibration, rule=rule
+    )
+    spread_summary |= {"added_to": f"{manifest.name}/{manifest.version}", "command": command}
+    training = manifest.training.model_copy(update={"spread": spread_summary})
+    # The old model's description, as a new model's: its own name, time, code and no metrics yet.
+    kept = {key: value for key, value in dict(manifest).items() if key in ModelDescription.model_fields}
+    description = ModelDescription(
+        **kept
+        | {
+            "name": out_dir.parent.name,
+            "version": out_dir.name,
+            "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            "code_revision": revision.label,
+            "uncommitted_changes": list(revision.uncommitted),
+            "training": training,
+            "metrics": {},
+        }
+    )
+    parity_inputs = inputs["val"].trajectory_features[:64]
+    write_model_dir(
+        out_dir,
+        intention_net,
+        trajectory_net,
+        description,
+        parity_inputs,
+        networks,
+        spread_calibration=spread_summary["calibration"],
+    )
     print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
         evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)
@@ -189,14 +298,19 @@ def evaluate_model(
     model_dir, out_dir = Path(model_dir), Path(out_dir)
     manifest = load_manifest(model_dir)
     if splits is None:
-        window_config = window_config_from(manifest["training"]["windows"])
-        splits = load_splits(data, road, window_config, int(manifest["data_split"]["seed"]))
+        if manifest.training is None or manifest.data_split is None:
+            raise SystemExit(f"{model_dir}: its manifest has no training windows or data split to remake")
+        window_config = window_config_from(manifest.training.windows)
+        splits = load_splits(data, road, window_config, manifest.data_split.seed)
     if split == "all":
         windows = WindowSet.concatenate(list(splits.windows.values()))
         event_windows = WindowSet.concatenate(list(splits.event_windows.values()))
     else:
         windows, event_windows = splits.windows[split], splits.event_windows[split]
-    result, artefacts = evaluate(model_dir, windows, event_windows, splits.events)
+    # Constant velocity's Gaussian, scored beside the model's spreads, is fitted on the training
+    # vehicles (with --split all, on the 70 % the split would train on: in-sample for the baseline,
+    # which can only favour it).
+    result, artefacts = evaluate(model_dir, windows, event_windows, splits.events, fit_windows=splits.windows["train"])
     data_kind = describe_data(data)
     which = {"test": "the vehicles held out from training", "all": "every vehicle"}.get(split, f"the {split} vehicles")
     result["evaluated_on"] = f"{which} of {data_kind['description']}"
@@ -210,9 +324,13 @@ def evaluate_model(
             _examples(windows, artefacts["predictions"]), out_dir / "examples.png"
         ).name,
     }
+    if "spread" in result:
+        plot_files["Reliability of the spreads (observed against nominal coverage)"] = plots.plot_reliability(
+            result["spread"], out_dir / "reliability.png"
+        ).name
     write_metrics(out_dir / "metrics.json", result)
     write_report(out_dir / "report.md", render(result, manifest, plot_files, command))
     if split == "test" and out_dir.resolve() == (model_dir / REPORT_DIR).resolve():
-        update_manifest(model_dir, {"metrics": result})
+        update_manifest(model_dir, metrics=result)
     print(f"wrote {out_dir / 'report.md'}")
     return result

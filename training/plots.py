@@ -140,3 +140,35 @@ def plot_examples(examples: Sequence[Mapping], path: str | Path) -> Path:
         ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_reliability(spread: Mapping, path: str | Path) -> Path:
+    """Reliability of the spreads: the observed share of true positions inside the central
+    interval of each nominal mass, against that mass, per axis; one line per horizon (1..5 s),
+    solid for the most probable mode's Gaussian, dashed for the mixture of all modes. The
+    diagonal is perfect calibration; below it the spreads are too narrow.
+
+    spread: the "spread" part of metrics.json (training.spread_metrics.spread_report). Returns path.
+    """
+    reliability = spread["reliability"]
+    levels = reliability["levels"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5), sharey=True)
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, len(HORIZONS_S)))
+    for ax, axis, title in zip(axes, ("y", "x"), ("longitudinal (y)", "lateral (x)"), strict=True):
+        ax.plot([0, 1], [0, 1], color="0.6", linewidth=1)
+        for h, (horizon, colour) in enumerate(zip(HORIZONS_S, colours, strict=True)):
+            best = [row[h] for row in reliability["best_mode"][axis]]
+            mixture = [row[h] for row in reliability["mixture"][axis]]
+            ax.plot(levels, best, color=colour, marker="o", markersize=3, label=f"{horizon} s, most probable mode")
+            ax.plot(levels, mixture, color=colour, linestyle="--", label=f"{horizon} s, mixture")
+        for mass in (0.683, 0.954):
+            ax.axvline(mass, color="0.85", linewidth=1, zorder=0)
+        ax.set_title(f"Reliability, {title}")
+        ax.set_xlabel("nominal share inside the central interval")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("observed share")
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return _save(fig, path)

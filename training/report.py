@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from app.core.manifest import Manifest
+
 BASELINE = "constant_velocity"
 
 
@@ -47,18 +49,95 @@ def _row(values: list[float]) -> str:
     return " | ".join(f"{v:.2f}" for v in values)
 
 
-def render(metrics: dict, manifest: dict, plots: dict[str, str], command: str) -> str:
+COVERAGE_TOLERANCE = 0.05
+"""Calibration goal: the share inside 1 and 2 sigma within 5 points of 68.3 % and 95.4 %."""
+SIGMA_MASS = {1: 0.6827, 2: 0.9545}
+
+
+def _worst_coverage_miss(spread: dict, reading: str) -> float:
+    """Largest |observed - nominal| share over axes, k = 1, 2 and horizons, for one reading."""
+    coverage = spread["coverage"][reading]
+    return max(abs(v - SIGMA_MASS[k]) for axis in ("x", "y") for k in (1, 2) for v in coverage[f"{axis}_{k}sigma"])
+
+
+def _spread_lines(spread: dict, modes: dict | None) -> list[str]:
+    """The spreads' section: NLL against constant velocity, coverage, the calibration goals."""
+    nll = spread["nll"]
+    below = all(m < c for m, c in zip(nll["model_mixture"], nll["constant_velocity"], strict=True))
+    lines = [
+        "",
+        "## How sure: the spreads",
+        "",
+        "NLL: the mean -log of the 2-D density (m^-2) of the true position, for the model's mixture of its "
+        "modes (weights: the intention probabilities) and for constant velocity with a Gaussian fitted per "
+        "horizon on the training vehicles. Lower is better.",
+        "",
+        "| | 1 s | 2 s | 3 s | 4 s | 5 s |",
+        "|---|---|---|---|---|---|",
+        f"| model mixture | {_row(nll['model_mixture'])} |",
+        f"| constant velocity | {_row(nll['constant_velocity'])} |",
+        "",
+        f"Mixture NLL below constant velocity's at every horizon: {'yes' if below else '**no**'}.",
+        "",
+        "Coverage: the share of true positions within 1 and 2 sigma of the most probable mode (per axis), and "
+        "inside the mixture's central intervals of the same mass (68.3 %, 95.4 %).",
+        "",
+        "| reading | axis | k | 1 s | 2 s | 3 s | 4 s | 5 s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for reading in ("best_mode", "mixture"):
+        for axis, name in (("y", "longitudinal"), ("x", "lateral")):
+            for k in (1, 2):
+                values = spread["coverage"][reading][f"{axis}_{k}sigma"]
+                lines.append(f"| {reading.replace('_', ' ')} | {name} | {k} sigma | {_row(values)} |")
+    lines.append("")
+    for reading in ("best_mode", "mixture"):
+        miss = _worst_coverage_miss(spread, reading)
+        met = "yes" if miss <= COVERAGE_TOLERANCE else "**no**"
+        lines.append(
+            f"- Calibration goal, {reading.replace('_', ' ')} (every share within 5 points): worst miss "
+            f"{100 * miss:.1f} points, met: {met}."
+        )
+    lc = spread.get("lane_change_windows")
+    if lc:
+        lines += [
+            "",
+            "On the lane-change windows alone: NLL (model mixture / constant velocity) "
+            + ", ".join(
+                f"{h} s {m:.2f} / {c:.2f}"
+                for h, m, c in zip(
+                    (1, 2, 3, 4, 5), lc["nll"]["model_mixture"], lc["nll"]["constant_velocity"], strict=True
+                )
+            )
+            + f"; mixture coverage worst miss {100 * _worst_coverage_miss(lc, 'mixture'):.1f} points, "
+            f"most probable mode's {100 * _worst_coverage_miss(lc, 'best_mode'):.1f}.",
+        ]
+    median = spread["sigma_median_m"]
+    lines += [
+        "",
+        f"Median sigma of the most probable mode: longitudinal {_row(median['y'])} m, lateral {_row(median['x'])} m "
+        "(1..5 s).",
+    ]
+    if modes:
+        lines += [
+            "",
+            f"Over the {modes['modes']} modes: minADE {modes['min_ade_m']:.2f} m, minFDE {modes['min_fde_m']:.2f} m; "
+            f"the most probable mode's ADE {modes['best_mode_ade_m']:.2f} m, FDE {modes['best_mode_fde_m']:.2f} m.",
+        ]
+    return lines
+
+
+def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: str) -> str:
     """The report as markdown; plots maps a caption to a PNG file name beside the report."""
     methods = [
         k for k in ("model", "no_intention", "constant_velocity", "constant_acceleration", "kalman") if k in metrics
     ]
-    trained_on = manifest.get("trained_on", {})
     lines = [
-        f"# Evaluation of {manifest.get('name')}/{manifest.get('version')}",
+        f"# Evaluation of {manifest.name}/{manifest.version}",
         "",
         f"Made by: `{command}`",
         "",
-        f"**Trained on:** {trained_on.get('description', 'unknown')}",
+        f"**Trained on:** {manifest.trained_on.description}",
         f"**Evaluated on:** {metrics.get('evaluated_on', 'held-out vehicles of the data given')}",
         "",
         f"Windows: {metrics['counts']['windows']} ({metrics['counts']['windows_per_class']}); "
@@ -107,6 +186,16 @@ def render(metrics: dict, manifest: dict, plots: dict[str, str], command: str) -
         for name in methods:
             if name in lc:
                 lines.append(f"| {name} | {_row(lc[name]['rmse_lat_m'])} | {_row(lc[name]['rmse_m'])} |")
+    if "spread" in metrics:
+        lines += _spread_lines(metrics["spread"], metrics.get("modes"))
+    elif "modes" in metrics:
+        m = metrics["modes"]
+        lines += [
+            "",
+            f"Over the {m['modes']} modes: minADE {m['min_ade_m']:.2f} m, minFDE {m['min_fde_m']:.2f} m; the most "
+            f"probable mode's ADE {m['best_mode_ade_m']:.2f} m, FDE {m['best_mode_fde_m']:.2f} m. (This model has no "
+            "spreads.)",
+        ]
     change = metrics.get("change_detection")
     if change:
         per = change["per_class"]["change"]

@@ -62,6 +62,9 @@ class TrainConfig:
     # validation recordings with dual_lstm/5: lateral RMSE at 1 s 0.96 x constant velocity's
     # against 1.08 x without it, and lower at every horizon on the lane-change windows.
     velocity_skip: bool = True
+    # The trajectory network's spread head (training.spread): per-step standard deviations of the
+    # positions, fitted after the network with it frozen, so the points do not change.
+    spread: bool = True
     threads: int = 2
 
 

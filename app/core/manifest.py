@@ -1,47 +1,211 @@
 """The manifest of an exported model: what `model_store/<name>/<version>/manifest.json` holds.
 
-Training writes it (training/export.py); the service reads it and refuses a model whose contract
-differs from the code's (app.core.contract). Plain JSON, no numpy needed to read it.
+One typed model (pydantic) for every party: training describes its run (`ModelDescription`),
+export adds what it alone knows (contract, files, normalisation, spread, parity) and writes the
+whole `Manifest`; the service loads and checks it, refusing a model whose contract differs from
+the code's (app.core.contract); `/v1/model` returns it; tests build it. No numpy needed to read it.
+
+The free-form reports (`trained_on.statistics`, `training`'s per-network summaries, `metrics`)
+stay plain JSON objects: they are written for people and read by no code path that serves.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+from typing import Any, Literal
 
-from app.core.contract import contract_mismatches
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from app.core.contract import HORIZON_STEPS, contract_mismatches
 
 MANIFEST_FILE = "manifest.json"
 INTENTION_FILE = "intention.onnx"
 TRAJECTORY_FILE = "trajectory.onnx"
 
-REQUIRED_KEYS = ("name", "version", "contract", "road", "normalisation", "trained_on", "files")
+SPREAD_OUTPUT = "spreads"
+"""Name of the trajectory graph's optional second output: (B, HORIZON_STEPS, 2) float32, metres."""
+SPREAD_COLUMNS: tuple[str, str] = ("sigma_y", "sigma_x")
+"""Its columns: the standard deviation of the longitudinal (y) and lateral (x) position."""
 
 
 class ManifestError(ValueError):
     """A model directory that cannot be served: missing files, bad JSON, contract mismatch."""
 
 
-def load_manifest(model_dir: str | Path) -> dict:
-    """Reads and checks a model directory's manifest; raises ManifestError naming the problem."""
+class _Part(BaseModel):
+    # A misspelt key is an error, not a silently absent value.
+    model_config = ConfigDict(extra="forbid")
+
+
+class RoadInfo(_Part):
+    """The road the model was trained on, its default when a request names none."""
+
+    name: str
+    markings: list[float] = Field(min_length=2, description="lane markings, m, increasing")
+
+
+class TrainedOn(BaseModel):
+    """What the model learnt from, said plainly (training.datasets.describe_data)."""
+
+    model_config = ConfigDict(extra="allow")  # the statistics grow with the data readers
+
+    kind: str = Field(description="simulated, highd, ngsim, mixed, or none (untrained test models)")
+    description: str
+    files: list[dict[str, Any]] = Field(default_factory=list)
+    statistics: dict[str, Any] = Field(default_factory=dict)
+
+
+class Training(BaseModel):
+    """How the run went: its settings and each network's summary (epochs, losses)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    config: dict[str, Any]
+    windows: dict[str, Any]
+    intention: dict[str, Any]
+    trajectory: dict[str, Any]
+    no_intention: dict[str, Any] | None = None
+    spread: dict[str, Any] | None = None
+    wall_time_s: float | None = None
+    command: str = ""
+
+
+class DataSplit(_Part):
+    """How vehicles were split into train / val / test; evaluation remakes the split from it."""
+
+    seed: int
+    fractions: list[float]
+    by: Literal["vehicle"] = "vehicle"
+    counts: dict[str, Any] = Field(default_factory=dict)
+
+
+class ModelDescription(_Part):
+    """The part of the manifest that training writes: what, from what, how."""
+
+    name: str
+    version: str
+    created: str | None = None
+    code_revision: str | None = None
+    uncommitted_changes: list[str] = Field(default_factory=list)
+    road: RoadInfo
+    trained_on: TrainedOn
+    training: Training | None = None
+    data_split: DataSplit | None = None
+    metrics: dict[str, Any] = Field(default_factory=dict)
+
+
+class NetworkNormalisation(_Part):
+    feature_mean: list[float]
+    feature_std: list[float]
+    output_scale: list[float] | None = None
+
+
+class Normalisation(_Part):
+    note: str = "applied inside both ONNX graphs; inputs are raw features"
+    intention: NetworkNormalisation
+    trajectory: NetworkNormalisation
+
+
+class Files(_Part):
+    intention: str
+    trajectory: str
+
+
+class Parity(_Part):
+    """Largest |ONNX - PyTorch| per exported graph (every output), on `windows` real windows."""
+
+    max_abs_diff: dict[str, float]
+    atol: float
+    windows: int
+
+
+class Spread(_Part):
+    """The trajectory graph's per-step spreads: present only in models that predict them.
+
+    Per future step and mode, independent Gaussians on the longitudinal and lateral position
+    around that mode's point, sigma in metres. Predicted on positions, not on a_y and x_dev: a_y
+    errors are correlated over the horizon, and eq. 9-10 would need their whole covariance.
+    """
+
+    output: str = SPREAD_OUTPUT
+    columns: list[str] = Field(default_factory=lambda: list(SPREAD_COLUMNS))
+    unit: Literal["m"] = "m"
+    shape: list[str | int] = Field(default_factory=lambda: ["batch", HORIZON_STEPS, len(SPREAD_COLUMNS)])
+    calibration: dict[str, Any] = Field(
+        default_factory=dict, description="how the spreads were scaled after training, and on what data"
+    )
+
+    @field_validator("columns")
+    @classmethod
+    def _known_columns(cls, value: list[str]) -> list[str]:
+        if value != list(SPREAD_COLUMNS):
+            raise ValueError(f"columns must be {list(SPREAD_COLUMNS)}, got {value}")
+        return value
+
+
+class Manifest(ModelDescription):
+    """The whole manifest.json of a model directory, as export writes it."""
+
+    normalisation: Normalisation | None = None
+    contract: dict[str, Any]
+    files: Files
+    ablations: dict[str, str] = Field(default_factory=dict)
+    pytorch_weights: str | None = None
+    parity: Parity
+    spread: Spread | None = None
+
+    @field_validator("contract")
+    @classmethod
+    def _same_contract(cls, value: dict[str, Any]) -> dict[str, Any]:
+        problems = contract_mismatches(value)
+        if problems:
+            raise ValueError(f"contract mismatch: {'; '.join(problems)}")
+        return value
+
+    @property
+    def has_spread(self) -> bool:
+        return self.spread is not None
+
+    def to_json(self) -> str:
+        """The file's text: absent optional parts are left out rather than written as null."""
+        return self.model_dump_json(indent=2, exclude_none=True) + "\n"
+
+
+def _one_line(exc: ValidationError) -> str:
+    """Each problem as `field.path: message`, joined: names what is wrong in one line."""
+    parts = []
+    for error in exc.errors():
+        where = ".".join(str(part) for part in error["loc"])
+        message = error["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message)
+    return "; ".join(parts)
+
+
+def parse_manifest(text: str, where: str = MANIFEST_FILE) -> Manifest:
+    """A manifest from its JSON text; raises ManifestError naming each bad or missing field."""
+    try:
+        return Manifest.model_validate_json(text)
+    except ValidationError as exc:
+        if any(error["type"] == "json_invalid" for error in exc.errors()):
+            raise ManifestError(f"{where}: unreadable manifest: {exc.errors()[0]['msg']}") from exc
+        raise ManifestError(f"{where}: {_one_line(exc)}") from exc
+
+
+def load_manifest(model_dir: str | Path) -> Manifest:
+    """Reads and checks a model directory's manifest and that its files exist; raises
+    ManifestError naming the problem."""
     model_dir = Path(model_dir)
     path = model_dir / MANIFEST_FILE
     if not path.is_file():
         raise ManifestError(f"{path}: no manifest (is this a model directory?)")
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: unreadable manifest: {exc}") from exc
-    if not isinstance(manifest, dict):
-        raise ManifestError(f"{path}: manifest must be a JSON object")
-    missing = [key for key in REQUIRED_KEYS if key not in manifest]
-    if missing:
-        raise ManifestError(f"{path}: manifest lacks {', '.join(missing)}")
-    problems = contract_mismatches(manifest["contract"] if isinstance(manifest["contract"], dict) else {})
-    if problems:
-        raise ManifestError(f"{path}: contract mismatch: {'; '.join(problems)}")
-    for role in ("intention", "trajectory"):
-        name = manifest["files"].get(role) if isinstance(manifest["files"], dict) else None
-        if not name or not (model_dir / name).is_file():
+    manifest = parse_manifest(text, str(path))
+    named = {"intention": manifest.files.intention, "trajectory": manifest.files.trajectory}
+    named |= {f"ablation {name}": file for name, file in manifest.ablations.items()}
+    for role, name in named.items():
+        if not (model_dir / name).is_file():
             raise ManifestError(f"{path}: {role} model file {name!r} is missing")
     return manifest

@@ -253,6 +253,26 @@ class ReferenceLine:
         xy = t[..., 0:2] + d * t[..., 2:4] + u * (t[..., 4:6] + d * t[..., 6:8])
         return xy[..., 0], xy[..., 1]
 
+    def world_axes(self, s, d) -> tuple[np.ndarray, np.ndarray]:
+        """The derivatives of to_world at road points s, d (any one shape, m): (along, across),
+        each (..., 2), d(x, y)/ds and d(x, y)/dd, unitless.
+
+        They carry a small road-frame displacement into the world's: a Gaussian of standard
+        deviations (sigma_s, sigma_d) on the road has, to first order, the world covariance
+        sigma_s^2 along along^T + sigma_d^2 across across^T. On a straight line they are the
+        unit tangent and normal; on a bend they stretch or shrink off the line, as the frame does.
+        """
+        s = np.asarray(s, dtype=np.float64)
+        d = np.asarray(d, dtype=np.float64)
+        s, d = np.broadcast_arrays(s, d)
+        seg = np.maximum(np.searchsorted(self._inverse_s, s, side="right") - 1, 0)
+        t = self._inverse[seg]
+        inv_len = t[..., 9][..., None]
+        u, d = ((s - t[..., 8]) * t[..., 9])[..., None], d[..., None]
+        along = inv_len * (t[..., 4:6] + d * t[..., 6:8])
+        across = t[..., 2:4] + u * t[..., 6:8]
+        return along, across
+
     def _world(self, seg: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """(..., 2) world points at fraction u along segment seg and offset d (module docstring):
         P_i + d M_i + u (E_i + d (M_i+1 - M_i)), E_i = P_i+1 - P_i."""

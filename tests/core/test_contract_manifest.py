@@ -26,8 +26,9 @@ def test_feature_and_class_order_are_the_papers():
 
 def test_manifest_of_a_real_export_loads(untrained_model_dir):
     manifest = load_manifest(untrained_model_dir)
-    assert manifest["contract"] == contract.contract_dict()
-    assert manifest["parity"]["max_abs_diff"]["trajectory"] <= 1e-4
+    assert manifest.contract == contract.contract_dict()
+    assert manifest.parity.max_abs_diff["trajectory"] <= 1e-4
+    assert manifest.spread is None and not manifest.has_spread
 
 
 @pytest.mark.parametrize(
@@ -35,7 +36,9 @@ def test_manifest_of_a_real_export_loads(untrained_model_dir):
     [
         (lambda m: m["contract"].update(dt_s=0.04), "contract.dt_s"),
         (lambda m: m["contract"].update(intentions=["keep", "right", "left"]), "contract.intentions"),
-        (lambda m: m.pop("road"), "lacks road"),
+        (lambda m: m.pop("road"), "road: Field required"),
+        (lambda m: m["road"].update(markings=[0.0]), "road.markings"),
+        (lambda m: m.update(spreads={}), "spreads: Extra inputs are not permitted"),
         (lambda m: m["files"].update(trajectory="missing.onnx"), "trajectory model file"),
     ],
 )

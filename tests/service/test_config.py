@@ -29,7 +29,15 @@ def test_defaults_suit_the_two_core_target():
 
 @pytest.mark.parametrize(
     "bad",
-    [{"workers": 0}, {"max_wait_ms": -1}, {"port": 70000}, {"queue_limit_tracks": 10}, {"log_level": "loud"}, {"x": 1}],
+    [
+        {"workers": 0},
+        {"processes": 0},
+        {"max_wait_ms": -1},
+        {"port": 70000},
+        {"queue_limit_tracks": 10},
+        {"log_level": "loud"},
+        {"x": 1},
+    ],
 )
 def test_bad_settings_are_refused(bad):
     with pytest.raises(ValidationError):
@@ -78,7 +86,7 @@ def test_serve_options_mirror_the_settings():
     assert [name for name, _, _ in cli_serve.OPTIONS] == list(Settings.model_fields)
     parser = argparse.ArgumentParser()
     cli_serve.configure(parser)
-    args = parser.parse_args(["--workers", "1", "--max-wait-ms", "0.5", "--model-dir", "/m"])
+    args = parser.parse_args(["--workers", "1", "--max-wait-ms", "0.5", "--model-dir", "/m", "--processes", "3"])
     given = {k: v for k, v in vars(args).items() if v is not None}
-    assert given == {"workers": 1, "max_wait_ms": 0.5, "model_dir": "/m"}
+    assert given == {"workers": 1, "max_wait_ms": 0.5, "model_dir": "/m", "processes": 3}
     assert Settings(**given).workers == 1

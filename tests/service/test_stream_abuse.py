@@ -91,7 +91,8 @@ def _open_fds(pid: int) -> int:
 
 @pytest.fixture(scope="module")
 def server(untrained_model_dir, tmp_path_factory) -> Iterator[Server]:
-    s = Server(untrained_model_dir, tmp_path_factory.mktemp("abuse") / "serve.log")
+    # One process, so that the pid whose memory and descriptors are watched is the one serving.
+    s = Server(untrained_model_dir, tmp_path_factory.mktemp("abuse") / "serve.log", "--processes", "1")
     s.wait_ready()
     yield s
     s.stop()

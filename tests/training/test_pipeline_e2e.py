@@ -39,21 +39,27 @@ def trained(tiny_sumo, tmp_path_factory):
 
 def test_training_exports_a_servable_self_describing_model(trained):
     manifest = load_manifest(trained)
-    assert manifest["contract"] == contract_dict()
-    assert manifest["trained_on"]["kind"] == "simulated"
-    assert "not real NGSIM" in manifest["trained_on"]["description"]
-    assert manifest["parity"]["max_abs_diff"]["intention"] <= 1e-4
-    assert manifest["parity"]["max_abs_diff"]["trajectory"] <= 1e-4
+    assert manifest.contract == contract_dict()
+    assert manifest.trained_on.kind == "simulated"
+    assert "not real NGSIM" in manifest.trained_on.description
+    assert manifest.parity.max_abs_diff["intention"] <= 1e-4
+    assert manifest.parity.max_abs_diff["trajectory"] <= 1e-4
     assert (trained / "training_log.jsonl").read_text().count("\n") >= 3
     for key in ("normalisation", "training", "data_split", "code_revision", "created"):
-        assert manifest[key], key
-    config = manifest["training"]["config"]
+        assert getattr(manifest, key), key
+    config = manifest.training.config
     assert config["velocity_skip"] is True and config["class_weight_power"] == 0.7
+    # Spreads by default: the head fitted and calibrated on validation, described in the manifest.
+    assert manifest.has_spread and config["spread"] is True
+    scale = manifest.spread.calibration["scale"]
+    assert set(scale) == {"sigma_x", "sigma_y"} and all(len(v) == 50 and min(v) > 0 for v in scale.values())
+    assert manifest.training.spread["val_nll_per_number"] <= manifest.training.spread["val_nll_constant_spread"]
     predictor = Predictor(trained)
     t = np.arange(50) * 0.1
     out = predictor.predict(np.full((2, 50), 9.0), np.tile(15.0 * t, (2, 1)))
     assert out.probabilities.shape == (2, 3) and np.allclose(out.probabilities.sum(axis=1), 1.0, atol=1e-5)
     assert np.all(np.isfinite(out.mode_x)) and np.all(np.isfinite(out.mode_y))
+    assert out.sigma_x.shape == out.mode_x.shape and np.all(out.sigma_x > 0) and np.all(out.sigma_y > 0)
 
 
 def test_report_holds_every_method_and_the_intention_metrics(trained):
@@ -70,10 +76,17 @@ def test_report_holds_every_method_and_the_intention_metrics(trained):
     }
     assert metrics["counts"]["events"] > 0 and metrics["counts"]["windows"] > 0
     assert set(metrics["anticipation"]) >= {"median_s", "p10_s", "recognised_before_crossing"}
-    assert load_manifest(trained)["metrics"] == metrics
+    assert load_manifest(trained).metrics == metrics
+    spread = metrics["spread"]
+    for reading in ("best_mode", "mixture"):
+        for key in ("x_1sigma", "x_2sigma", "y_1sigma", "y_2sigma"):
+            shares = spread["coverage"][reading][key]
+            assert len(shares) == 5 and all(0.0 <= v <= 1.0 for v in shares), (reading, key)
+    assert len(spread["nll"]["model_mixture"]) == len(spread["nll"]["constant_velocity"]) == 5
+    assert metrics["modes"]["min_ade_m"] <= metrics["modes"]["best_mode_ade_m"]
     report = (trained / "report" / "report.md").read_text()
-    assert "## Goals" in report and "simulated" in report
-    for png in ("rmse.png", "intention_vs_time.png", "examples.png"):
+    assert "## Goals" in report and "simulated" in report and "## How sure: the spreads" in report
+    for png in ("rmse.png", "intention_vs_time.png", "examples.png", "reliability.png"):
         assert (trained / "report" / png).stat().st_size > 10_000, png
 
 
