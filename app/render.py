@@ -36,7 +36,7 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
 
     predictions: probabilities (N, 3), mode_x / mode_y (N, 3, H) m in INTENTIONS order, time_s (H,);
     with spreads, sigma_x / sigma_y (N, 3, H) m (and rho_xy in world coordinates), which every
-    mode and the trajectory then carry; without, those keys are absent.
+    mode then carries; without, those keys are absent.
     """
     # Most probable first; a stable sort keeps the contract's class order between equal ones.
     order = np.argsort(-predictions.probabilities, axis=1, kind="stable").tolist()
@@ -66,7 +66,9 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
             {
                 "track_id": track_id,
                 "intention": dict(zip(INTENTIONS, p, strict=True)),
-                "trajectory": {"t": t, "x": xs[best], "y": ys[best], **spreads[best]},
+                # The spreads go with the modes only: modes[0] is this trajectory's, with them. Sent
+                # here too they were 100 more numbers per track to render and send (README, "Benchmarks").
+                "trajectory": {"t": t, "x": xs[best], "y": ys[best]},
                 "modes": modes,
             }
         )

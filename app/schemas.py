@@ -238,8 +238,8 @@ class _Spreads(BaseModel):
     )
 
 
-class Trajectory(_Spreads):
-    """The most probable intention's trajectory."""
+class Trajectory(BaseModel):
+    """The most probable intention's trajectory; its spreads, if any, are those of `modes[0]`."""
 
     t: Horizon = Field(description=f"s after the last observed step: {DT_S}, ..., {HORIZON_STEPS * DT_S:g}.")
     x: Horizon = Field(description="Lateral positions, m (to the millimetre).")

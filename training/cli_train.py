@@ -52,6 +52,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the trajectory networks predict lateral motion relative to constant velocity (the default), "
         "or with --no-velocity-skip relative to the last position (dual_lstm/4 and older)",
     )
+    parser.add_argument(
+        "--spread",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fit the spread head, per-step sigma_x / sigma_y of every mode (the default), or not; "
+        "`trajpred spread` adds one to a model later",
+    )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
 
@@ -71,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["balance_roads"] = True
     if args.velocity_skip is not None:
         overrides["velocity_skip"] = args.velocity_skip
+    if args.spread is not None:
+        overrides["spread"] = args.spread
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(

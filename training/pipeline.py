@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import json
 import shutil
 import time
 from pathlib import Path
@@ -224,8 +225,9 @@ def add_spread_and_export(
         other = load_splits(calibrate_on, road, window_config, manifest.data_split.seed)
         every = WindowSet.concatenate(list(other.windows.values()))
         calibration = (network_inputs(every), f"every vehicle of {describe_data(calibrate_on)['description']}")
+    log = EpochLog(None)  # the spread head's epochs, appended to the copied training log below
     spread_summary = train_spread(
-        trajectory_net, inputs["train"], inputs["val"], manifest.data_split.seed, calibration=calibration, rule=rule
+        trajectory_net, inputs["train"], inputs["val"], manifest.data_split.seed, log, calibration, rule
     )
     spread_summary |= {"added_to": f"{manifest.name}/{manifest.version}", "command": command}
     training = manifest.training.model_copy(update={"spread": spread_summary})
@@ -253,6 +255,11 @@ def add_spread_and_export(
         networks,
         spread_calibration=spread_summary["calibration"],
     )
+    # The networks' own training log goes with them, then the spread head's epochs.
+    old_log = model_dir / TRAINING_LOG
+    with (out_dir / TRAINING_LOG).open("w") as fh:
+        fh.write(old_log.read_text() if old_log.is_file() else "")
+        fh.writelines(json.dumps(row) + "\n" for row in log.rows)
     print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
         evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)

@@ -71,8 +71,8 @@ def test_rest_spreads_equal_the_offline_pytorch_model(spread_server, untrained_s
             np.testing.assert_allclose(mode["sigma_x"], want.sigma_x[i, k], rtol=0, atol=PARITY_M)
             np.testing.assert_allclose(mode["sigma_y"], want.sigma_y[i, k], rtol=0, atol=PARITY_M)
             assert min(mode["sigma_x"] + mode["sigma_y"]) > 0
-        best = int(want.best[i])
-        np.testing.assert_allclose(got["trajectory"]["sigma_y"], want.sigma_y[i, best], rtol=0, atol=PARITY_M)
+        # The trajectory is the most probable mode, modes[0], which carries its spreads.
+        assert got["modes"][0]["intention"] == INTENTIONS[int(want.best[i])] and "sigma_x" not in got["trajectory"]
         # A track in an edge lane has no lane beyond it: that change's mode is keep's, spreads too.
         if tracks[i]["track_id"] == "c":
             assert by_name["right"]["sigma_x"] == by_name["keep"]["sigma_x"]
@@ -91,10 +91,8 @@ def test_stream_answers_carry_the_spreads(spread_server):
     rest = httpx.post(spread_server.url + "/v1/predict", json={"tracks": tracks}).json()["predictions"][0]
     streamed = answer["predictions"][0]
     for key in SPREAD_KEYS:
-        assert len(streamed["trajectory"][key]) == HORIZON_STEPS
-        np.testing.assert_allclose(
-            streamed["trajectory"][key], rest["trajectory"][key], atol=10.0**-ANSWER_DECIMALS + 1e-6
-        )
+        assert len(streamed["modes"][0][key]) == HORIZON_STEPS
+        np.testing.assert_allclose(streamed["modes"][0][key], rest["modes"][0][key], atol=10.0**-ANSWER_DECIMALS + 1e-6)
 
 
 def test_world_answers_turn_the_spreads_with_the_road(spread_server):
@@ -158,7 +156,7 @@ def test_a_model_without_spreads_leaves_the_fields_out(client, make_history):
 
 def test_openapi_documents_the_spreads(client):
     schema = client.get("/openapi.json").json()["components"]["schemas"]
-    for name in ("Mode", "Trajectory"):
-        assert {"sigma_x", "sigma_y", "rho_xy"} <= set(schema[name]["properties"])
-        assert "mixture" in schema[name]["properties"]["sigma_x"]["description"]
+    assert {"sigma_x", "sigma_y", "rho_xy"} <= set(schema["Mode"]["properties"])
+    assert "mixture" in schema["Mode"]["properties"]["sigma_x"]["description"]
+    assert "modes[0]" in schema["Trajectory"]["description"]
     assert "spread" in schema["Manifest"]["properties"]

@@ -29,12 +29,38 @@ def tiny_sumo(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def trained(tiny_sumo, tmp_path_factory):
-    model_dir = tmp_path_factory.mktemp("store") / "tiny" / "1"
-    args = ["train", "--data", *tiny_sumo, "--out", str(model_dir), "--max-epochs", "2"]
+    """A model with spreads: trained without them (as models before them were), then given them by
+    `trajpred spread`, calibrated on one of the recordings; the spread-less model is kept beside it."""
+    store = tmp_path_factory.mktemp("store")
+    plain = store / "tiny" / "1"
+    args = ["train", "--data", *tiny_sumo, "--out", str(plain), "--max-epochs", "2", "--no-spread"]
     # The options that are not the defaults, so that they are exercised through export and parity.
     args += ["--velocity-skip", "--class-weight-power", "0.7"]
     assert main(args + ["--minutes-per-network", "1"]) == 0
+    model_dir = store / "tiny" / "2"
+    args = ["spread", "--model", str(plain), "--data", *tiny_sumo, "--out", str(model_dir)]
+    assert main(args + ["--calibrate-on", tiny_sumo[0]]) == 0
     return model_dir
+
+
+def test_a_model_without_spreads_serves_and_gets_them_added(trained, capsys):
+    plain = load_manifest(trained.parent / "1")
+    assert not plain.has_spread and plain.training.spread is None
+    assert (
+        Predictor(trained.parent / "1").predict(np.full((1, 50), 9.0), np.tile(np.arange(50.0), (1, 1))).sigma_x is None
+    )
+    added = load_manifest(trained)
+    assert added.training.spread["added_to"] == "tiny/1"
+    assert "every vehicle of" in added.spread.calibration["on"] and added.spread.calibration["rule"] == "nll"
+    # The same networks and points: only the spreads are new.
+    assert added.normalisation == plain.normalisation and added.data_split == plain.data_split
+    metrics_plain = json.loads((trained.parent / "1" / "report" / "metrics.json").read_text())
+    metrics_added = json.loads((trained / "report" / "metrics.json").read_text())
+    assert metrics_added["model"] == metrics_plain["model"] and "spread" not in metrics_plain
+    capsys.readouterr()
+    assert main(["spread", "--model", str(trained), "--data", str(trained), "--out", str(trained.parent / "3")]) == 2
+    assert "already predicts spreads" in capsys.readouterr().err
+    assert not (trained.parent / "3").exists()
 
 
 def test_training_exports_a_servable_self_describing_model(trained):
@@ -49,8 +75,9 @@ def test_training_exports_a_servable_self_describing_model(trained):
         assert getattr(manifest, key), key
     config = manifest.training.config
     assert config["velocity_skip"] is True and config["class_weight_power"] == 0.7
-    # Spreads by default: the head fitted and calibrated on validation, described in the manifest.
-    assert manifest.has_spread and config["spread"] is True
+    # Trained with --no-spread, then given spreads by `trajpred spread` (calibrated on one recording):
+    # the head described in the manifest, its scales positive.
+    assert manifest.has_spread and config["spread"] is False
     scale = manifest.spread.calibration["scale"]
     assert set(scale) == {"sigma_x", "sigma_y"} and all(len(v) == 50 and min(v) > 0 for v in scale.values())
     assert manifest.training.spread["val_nll_per_number"] <= manifest.training.spread["val_nll_constant_spread"]
