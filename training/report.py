@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from app.core.manifest import Manifest
+from training.spread_metrics import SIGMA_MASS
 
 BASELINE = "constant_velocity"
 
@@ -51,7 +52,6 @@ def _row(values: list[float]) -> str:
 
 COVERAGE_TOLERANCE = 0.05
 """Calibration goal: the share inside 1 and 2 sigma within 5 points of 68.3 % and 95.4 %."""
-SIGMA_MASS = {1: 0.6827, 2: 0.9545}
 
 
 def _worst_coverage_miss(spread: dict, reading: str) -> float:

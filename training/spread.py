@@ -35,10 +35,10 @@ from app.core.kinematics import longitudinal_integration
 from app.core.manifest import SPREAD_COLUMNS
 from training.models import TrajectoryNet
 from training.prepare import NetworkInputs
+from training.spread_metrics import SIGMA_MASS
 
 CHUNK = 8192  # windows per frozen-network pass: bounded memory
-ONE_SIGMA, TWO_SIGMA = math.erf(1 / math.sqrt(2)), math.erf(2 / math.sqrt(2))
-"""Share of a Gaussian within 1 and 2 standard deviations of its mean: 0.6827, 0.9545."""
+ONE_SIGMA, TWO_SIGMA = SIGMA_MASS[1], SIGMA_MASS[2]
 
 
 @dataclass
