@@ -141,8 +141,9 @@ class AdmissionMiddleware:
         if scope["type"] != "http" or scope["path"] != ADMITTED_PATH or scope["method"] != "POST":
             await self.app(scope, receive, send)
             return
-        if self.in_flight >= self.max_in_flight:
-            reason = f"{self.in_flight} requests in flight, limit {self.max_in_flight} (max_in_flight_requests)"
+        in_flight = self.in_flight  # read once: with several processes it is a shared sum that moves
+        if in_flight >= self.max_in_flight:
+            reason = f"{in_flight} requests in flight, limit {self.max_in_flight} (max_in_flight_requests)"
         else:
             reason = self.refusal()
         if reason is not None:

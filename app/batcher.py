@@ -322,8 +322,14 @@ class Batcher:
                 job.mode_y[rows] = predictions.mode_y[span]
                 job.time_s = predictions.time_s
                 if predictions.sigma_x is not None and predictions.sigma_y is not None:
-                    if job.sigma_x is None or job.sigma_y is None:
-                        job.sigma_x, job.sigma_y = np.empty_like(job.mode_x), np.empty_like(job.mode_y)
+                    # Under the lock: two workers may finish pieces of one split job at once, and
+                    # each must write into the same arrays (made once, by whichever comes first).
+                    with self._cond:
+                        if job.sigma_x is None or job.sigma_y is None:
+                            job.sigma_x, job.sigma_y = (
+                                np.full_like(job.mode_x, np.nan),
+                                np.full_like(job.mode_y, np.nan),
+                            )
                     job.sigma_x[rows] = predictions.sigma_x[span]
                     job.sigma_y[rows] = predictions.sigma_y[span]
                 with self._cond:

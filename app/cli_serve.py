@@ -159,11 +159,13 @@ def serve(settings, group=None, sock=None) -> int:
     # it found: with the default one the process would die by the signal (exit -15, or a
     # KeyboardInterrupt traceback). A graceful stop is a normal exit here: code 0.
     previous = {sig: signal.signal(sig, _raise_stopped) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stopped = False
     try:
         server.run(sockets=None if sock is None else [sock])
     except _Stopped:
-        pass
+        # Asked to stop: a normal exit, even if the signal came before uvicorn had started.
+        stopped = True
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return 0 if server.started else 1
+    return 0 if server.started or stopped else 1

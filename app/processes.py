@@ -85,10 +85,40 @@ def metrics_directory() -> Path:
     candidates = [Path(given)] if given else [Path("/dev/shm"), Path(tempfile.gettempdir())]
     for parent in candidates:
         try:
-            return Path(tempfile.mkdtemp(prefix=f"trajpred-metrics-{os.getpid()}-", dir=parent))
+            made = Path(tempfile.mkdtemp(prefix=f"{METRICS_PREFIX}{os.getpid()}-", dir=parent))
         except OSError:
             continue
+        remove_orphaned_metrics(parent)
+        return made
     raise OSError(f"no writable directory for the metrics of several processes among {candidates}")
+
+
+METRICS_PREFIX = "trajpred-metrics-"
+"""Metrics directories are named <prefix><supervisor pid>-<random>."""
+
+
+def remove_orphaned_metrics(parent: Path) -> list[Path]:
+    """Removes the metrics directories in `parent` whose supervisor is no longer alive (one killed
+    by SIGKILL cannot clean up, and a pod's memory-backed emptyDir outlives container restarts);
+    returns them. A directory of a live process, or one not named by us, is left alone."""
+    removed = []
+    for path in parent.glob(f"{METRICS_PREFIX}*-*"):
+        pid_text = path.name[len(METRICS_PREFIX) :].split("-", 1)[0]
+        if not pid_text.isdigit() or not path.is_dir() or _alive(int(pid_text)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
 
 
 def enable_multiprocess_metrics(directory: Path) -> None:
@@ -278,8 +308,8 @@ class Supervisor:
                     sock.close()
             self.group.index = index
             code = self.serve(self.group, mine)
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else 1
+        except SystemExit as exc:  # None is sys.exit()'s success; a message is a failure
+            code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
         except BaseException:  # noqa: B036 - the child's last word, whatever ended it
             logger.exception("server process %d failed", index)
         finally:

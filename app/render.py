@@ -45,12 +45,15 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
     mode_y = _rounded(predictions.mode_y)
     t = _rounded(predictions.time_s)
     # Per track and mode, the spread keys to add: {name: (3, H) lists}, empty without spreads.
+    # Bounded before rounding so that a client can always invert the covariance: no sigma rounds to
+    # 0 and no correlation to +-1 (a world sigma 45 x the other one at 45 degrees would).
+    resolution = 10.0**-ANSWER_DECIMALS
     spread_arrays = {
-        name: _rounded(values)
-        for name, values in (
-            ("sigma_x", predictions.sigma_x),
-            ("sigma_y", predictions.sigma_y),
-            ("rho_xy", predictions.rho_xy),
+        name: _rounded(bound(values))
+        for name, values, bound in (
+            ("sigma_x", predictions.sigma_x, lambda v: np.maximum(v, resolution)),
+            ("sigma_y", predictions.sigma_y, lambda v: np.maximum(v, resolution)),
+            ("rho_xy", predictions.rho_xy, lambda v: np.clip(v, resolution - 1.0, 1.0 - resolution)),
         )
         if values is not None
     }

@@ -221,20 +221,30 @@ SPREAD_NOTE = (
 )
 
 
+# Per-step spreads, present or absent, never null: typed without None and defaulting to it, so that
+# the schema says "an array when present" (the service leaves absent keys out).
+SpreadSteps = Annotated[
+    list[Annotated[float, Field(gt=0.0)]], Field(min_length=HORIZON_STEPS, max_length=HORIZON_STEPS)
+]
+CorrelationSteps = Annotated[
+    list[Annotated[float, Field(ge=-1.0, le=1.0)]], Field(min_length=HORIZON_STEPS, max_length=HORIZON_STEPS)
+]
+
+
 class _Spreads(BaseModel):
-    sigma_x: Horizon | None = Field(
+    sigma_x: SpreadSteps = Field(
         default=None,
-        description="Standard deviation of x per step, m (road-aligned: lateral)." + SPREAD_NOTE,
+        description="Standard deviation of x per step, m (road-aligned: lateral), at least 1 mm." + SPREAD_NOTE,
     )
-    sigma_y: Horizon | None = Field(
+    sigma_y: SpreadSteps = Field(
         default=None,
-        description="Standard deviation of y per step, m (road-aligned: longitudinal)." + SPREAD_NOTE,
+        description="Standard deviation of y per step, m (road-aligned: longitudinal), at least 1 mm." + SPREAD_NOTE,
     )
-    rho_xy: Horizon | None = Field(
+    rho_xy: CorrelationSteps = Field(
         default=None,
         description="World coordinates only: correlation of x and y per step, in [-1, 1] (the road's "
         "along / across axes turned into the world's). Road-aligned answers leave it out: there x and y "
-        "are independent.",
+        "are independent. At most 0.999 in size, so that the covariance inverts.",
     )
 
 

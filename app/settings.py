@@ -34,6 +34,10 @@ class ModelStoreError(LookupError):
     """No model directory can be chosen from the settings and the model store."""
 
 
+MAX_PROCESSES = 64
+"""Most server processes one service runs (and the default's cap on a host of more cores)."""
+
+
 class Settings(BaseSettings):
     """Everything the service can be configured with; each field is also env var TRAJPRED_<NAME>."""
 
@@ -66,10 +70,13 @@ class Settings(BaseSettings):
     # cores one process used of two (docs/PERFORMANCE.md). The default counts the cores this
     # process may use (affinity, cgroup quota: app/cpus.py), not the host's. 1: one process, no fork.
     processes: int = Field(
-        default_factory=lambda: usable_cores(),  # looked up when called: tests replace it
+        # Looked up when called (tests replace it); capped, so a host of more cores still starts.
+        default_factory=lambda: min(usable_cores(), MAX_PROCESSES),
         ge=1,
-        le=64,
-        description="Server processes sharing the port; default: one per core this process may use.",
+        le=MAX_PROCESSES,
+        description=(
+            f"Server processes sharing the port; default: one per core this process may use, at most {MAX_PROCESSES}."
+        ),
     )
 
     # Micro-batching

@@ -33,7 +33,7 @@ import torch
 from app.core.contract import DT_S, HORIZON_STEPS
 from app.core.kinematics import longitudinal_integration
 from app.core.manifest import SPREAD_COLUMNS
-from training.models import TrajectoryNet
+from training.models import LOG_SPREAD_RANGE, TrajectoryNet
 from training.prepare import NetworkInputs
 from training.spread_metrics import SIGMA_MASS
 
@@ -80,8 +80,9 @@ def gaussian_nll(errors: torch.Tensor, log_sigma: torch.Tensor) -> torch.Tensor:
 
 
 def _log_sigma(net: TrajectoryNet, hidden: torch.Tensor) -> torch.Tensor:
+    """(B, hidden) -> (B, H, 2) the head's log-sigma, bounded as the exported graph bounds it."""
     assert net.spread_head is not None
-    return net.spread_head(hidden).reshape(-1, HORIZON_STEPS, len(SPREAD_COLUMNS))
+    return torch.clamp(net.spread_head(hidden).reshape(-1, HORIZON_STEPS, len(SPREAD_COLUMNS)), *LOG_SPREAD_RANGE)
 
 
 def fit_spread_head(

@@ -82,6 +82,53 @@ def test_a_large_submission_is_split_into_batches_and_comes_back_in_order(make_b
     assert sorted(n for n, _ in predict.calls) == [2, 4, 4]
 
 
+class SpreadPredict(RecordingPredict):
+    """As RecordingPredict, with spreads that name their row too (sigma = last y + 1), and a pause
+    inside each call so that the workers finish pieces of one split job at the same time."""
+
+    def __call__(self, x, y, markings=None) -> Predictions:
+        base = super().__call__(x, y, markings)
+        time.sleep(0.002)
+        sigma = np.repeat(y[:, -1:, None], 3, axis=1) * np.ones((len(x), 3, HORIZON_STEPS)) + 1.0
+        return Predictions(base.probabilities, base.mode_x, base.mode_y, base.time_s, sigma_x=sigma, sigma_y=2 * sigma)
+
+
+class _SlowAllocations:
+    """numpy, except that making an array takes 2 ms: it widens the moment in which two workers
+    could both find a job's spread arrays missing and each make its own."""
+
+    def __getattr__(self, name):
+        return getattr(np, name)
+
+    def full_like(self, *args, **kwargs):
+        time.sleep(0.002)
+        return np.full_like(*args, **kwargs)
+
+    def empty_like(self, *args, **kwargs):
+        time.sleep(0.002)
+        return np.empty_like(*args, **kwargs)
+
+
+def test_the_spreads_of_a_split_submission_come_back_whole_and_in_order(make_batcher, monkeypatch):
+    """Two workers answer pieces of one submission at once: every row's spreads arrive, none lost
+    to the other worker (they share the arrays the first one to finish made)."""
+    import app.batcher
+
+    monkeypatch.setattr(app.batcher, "np", _SlowAllocations())
+    batcher = make_batcher(SpreadPredict(), workers=2, max_batch_tracks=2)
+    values = np.arange(40.0)
+
+    def spreads(predictions: Predictions):
+        return predictions.sigma_x[:, 0, 0].tolist(), predictions.sigma_y[:, 0, 0].tolist()
+
+    async def many():
+        return await asyncio.gather(*(batcher.submit(*rows(values + 100 * k), None, spreads) for k in range(10)))
+
+    for k, (sigma_x, sigma_y) in enumerate(asyncio.run(many())):
+        np.testing.assert_array_equal(sigma_x, values + 100 * k + 1.0)
+        np.testing.assert_array_equal(sigma_y, 2 * (values + 100 * k + 1.0))
+
+
 def test_concurrent_submissions_share_a_batch_within_the_wait(make_batcher):
     predict = RecordingPredict()
     batcher = make_batcher(predict, workers=1, max_batch_tracks=8, max_wait_s=0.2)

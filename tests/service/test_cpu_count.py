@@ -96,3 +96,11 @@ def test_the_processes_setting_defaults_to_the_usable_cores(monkeypatch):
     assert Settings().processes == 3
     monkeypatch.setenv("TRAJPRED_PROCESSES", "1")
     assert Settings().processes == 1
+
+
+def test_a_host_of_more_cores_than_processes_allowed_still_starts(monkeypatch):
+    from app.settings import MAX_PROCESSES
+
+    monkeypatch.setattr("app.settings.usable_cores", lambda: 96)
+    monkeypatch.delenv("TRAJPRED_PROCESSES", raising=False)
+    assert Settings().processes == MAX_PROCESSES

@@ -105,3 +105,21 @@ def test_a_port_another_server_listens_on_is_refused():
         other.listen()
         with pytest.raises(OSError):
             listen_sockets("127.0.0.1", other.getsockname()[1], 2)
+
+
+def test_metrics_left_by_a_dead_supervisor_are_removed_and_a_live_ones_kept(tmp_path):
+    """A supervisor killed by SIGKILL cannot remove its metrics directory; the next one does."""
+    import subprocess
+
+    from app.processes import METRICS_PREFIX, remove_orphaned_metrics
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # reaped: its pid names no live process
+    orphan = tmp_path / f"{METRICS_PREFIX}{dead.pid}-abc"
+    live = tmp_path / f"{METRICS_PREFIX}{os.getpid()}-def"
+    stranger = tmp_path / "someone-else"
+    for path in (orphan, live, stranger):
+        path.mkdir()
+        (path / "counter_1.db").write_bytes(b"x")
+    assert remove_orphaned_metrics(tmp_path) == [orphan]
+    assert not orphan.exists() and live.exists() and stranger.exists()
