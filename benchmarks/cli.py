@@ -24,7 +24,10 @@ import shlex
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the heavy imports happen in run(); the types only for annotations
+    from app.core.manifest import Manifest
 
 DEFAULT_OUT = Path("benchmarks") / "RESULTS.md"
 
@@ -161,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         args.duration_s, args.warmup_s = 1.0, 0.3
     try:
         model_dir = args.model_dir if args.model_dir is not None else Settings().resolve_model_dir()
-        manifest = as_dict(load_manifest(model_dir))
+        manifest = load_manifest(model_dir)
     except (ManifestError, ModelStoreError) as exc:
         hint = "" if args.model_dir is not None else " (the shipped model is not there yet: pass --model-dir)"
         print(f"trajpred bench: {exc}{hint}", file=sys.stderr)
@@ -189,11 +192,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def as_dict(manifest: Any) -> dict:
-    """A manifest as plain JSON data, whether load_manifest gave a dict or a pydantic model."""
-    return manifest.model_dump(mode="json") if hasattr(manifest, "model_dump") else dict(manifest)
-
-
 def command_line() -> str:
     """How this run was started, as `trajpred bench ...`."""
     argv = sys.argv[1:]
@@ -205,7 +203,7 @@ def command_line() -> str:
 def bench_server(
     name: str,
     model_dir: Path,
-    manifest: dict,
+    manifest: Manifest,
     client: str,
     args: argparse.Namespace,
     log_dir: Path,
@@ -240,7 +238,7 @@ def bench_server(
         out.processes = process.processes()
         out.scale = out.processes if scale is None else scale
         print(f"[{name}] {out.processes} server process(es), pids {process.pids()}", file=sys.stderr)
-        markings = list(manifest["road"]["markings"])
+        markings = list(manifest.road.markings)
         for scenario in out.scenarios():
             if scenario.world and name != "service":
                 continue  # "—" in the table: nothing to compare with
@@ -587,7 +585,7 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
 def render_report(
     command: str,
     context: dict[str, Any],
-    manifest: dict,
+    manifest: Manifest,
     model_dir: Path,
     runs: list[ServerRun],
     args: argparse.Namespace,
@@ -599,7 +597,7 @@ def render_report(
     versions = ", ".join(f"{k} {v}" for k, v in context["versions"].items() if v)
     loop = f"uvloop {context['uvloop']}" if context["uvloop"] else "asyncio"
     parser = f"httptools {context['httptools']}" if context["httptools"] else "h11"
-    trained = manifest.get("trained_on", {}).get("kind")
+    trained = manifest.trained_on.kind
     model_note = " — **untrained weights**: timings as the shipped architecture, answers meaningless" * (
         trained == "none"
     )
@@ -613,7 +611,7 @@ def render_report(
         f"- CPU: {context['cpu_model']}, {context['cpu_count']} cores; memory {_fmt(context['mem_total_gib'])} GiB; "
         f"Linux {context['kernel']}",
         f"- Python {context['python']}; {versions}; uvicorn on {loop} and {parser}",
-        f"- Model: {manifest.get('name')}/{manifest.get('version')} from `{_shown(model_dir)}`{model_note}",
+        f"- Model: {manifest.name}/{manifest.version} from `{_shown(model_dir)}`{model_note}",
         f"- Servers pinned to cores {service.allowed_cpus} (service) and {baseline.allowed_cpus} (baseline) with "
         "taskset; each ran alone, the service first.",
         f"- Service: {service.processes} server process(es) on one port ("

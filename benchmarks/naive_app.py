@@ -30,7 +30,7 @@ from pydantic import ValidationError
 
 from app.core import road
 from app.core.contract import INTENTIONS
-from app.core.manifest import load_manifest
+from app.core.manifest import Manifest, load_manifest
 from app.errors import ServiceError, from_validation_error
 from app.predictor import PredictionPipeline, Predictions
 from app.render import ANSWER_DECIMALS
@@ -41,7 +41,7 @@ MAX_TRACKS_PER_STREAM = 1024  # as the service's defaults (app/settings.py)
 STREAM_TRACK_TIMEOUT_S = 1.0
 
 
-def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, dict[str, Any]]:
+def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, Manifest]:
     """(the pipeline on the model's PyTorch modules, its manifest)."""
     import torch
 
@@ -50,8 +50,6 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, dict[str, Any]]
     torch.set_num_threads(1)
 
     manifest = load_manifest(model_dir)
-    # JSON data whether load_manifest gives a dict or a pydantic model
-    manifest = manifest.model_dump(mode="json") if hasattr(manifest, "model_dump") else dict(manifest)
     networks = load_pytorch_networks(model_dir)
 
     def as_function(module: torch.nn.Module):
@@ -64,7 +62,7 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, dict[str, Any]]
     pipeline = PredictionPipeline(
         as_function(networks["intention"]),
         as_function(networks["trajectory"]),
-        np.asarray(manifest["road"]["markings"], dtype=np.float64),
+        np.asarray(manifest.road.markings, dtype=np.float64),
     )
     return pipeline, manifest
 
@@ -92,7 +90,7 @@ def track_prediction(track_id: str, p: Predictions) -> dict[str, Any]:
 
 def create_naive_app(model_dir: Path) -> FastAPI:
     pipeline, manifest = torch_pipeline(model_dir)
-    model_ref = {"name": str(manifest["name"]), "version": str(manifest["version"])}
+    model_ref = {"name": manifest.name, "version": manifest.version}
     app = FastAPI(title="trajpred naive baseline")
 
     def predict_one(track_id: str, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None) -> dict[str, Any]:

@@ -132,21 +132,33 @@ def train_and_export(
         ),
         data_split=DataSplit(seed=seed, fractions=list(SPLIT_FRACTIONS), counts=counts),
     )
-    parity_inputs = inputs["val"].trajectory_features[:64]
-    write_model_dir(
+    _export(
         out_dir,
         intention_net,
         trajectory_net,
         description,
-        parity_inputs,
+        inputs["val"],
         {"no_intention": ablation_net},
-        spread_calibration=spread_summary["calibration"] if spread_summary else None,
+        spread_summary,
     )
     shutil.move(str(log_path), out_dir / TRAINING_LOG)
     print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
         evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)
     return out_dir
+
+
+def _export(out_dir, intention_net, trajectory_net, description, val: NetworkInputs, ablations, spread_summary):
+    """write_model_dir with parity checked on 64 validation windows and the spread's calibration."""
+    write_model_dir(
+        out_dir,
+        intention_net,
+        trajectory_net,
+        description,
+        val.trajectory_features[:64],
+        ablations,
+        spread_calibration=spread_summary["calibration"] if spread_summary else None,
+    )
 
 
 def train_spread(
@@ -245,16 +257,7 @@ def add_spread_and_export(
             "metrics": {},
         }
     )
-    parity_inputs = inputs["val"].trajectory_features[:64]
-    write_model_dir(
-        out_dir,
-        intention_net,
-        trajectory_net,
-        description,
-        parity_inputs,
-        networks,
-        spread_calibration=spread_summary["calibration"],
-    )
+    _export(out_dir, intention_net, trajectory_net, description, inputs["val"], networks, spread_summary)
     # The networks' own training log goes with them, then the spread head's epochs.
     old_log = model_dir / TRAINING_LOG
     with (out_dir / TRAINING_LOG).open("w") as fh:

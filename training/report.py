@@ -60,7 +60,7 @@ def _worst_coverage_miss(spread: dict, reading: str) -> float:
     return max(abs(v - SIGMA_MASS[k]) for axis in ("x", "y") for k in (1, 2) for v in coverage[f"{axis}_{k}sigma"])
 
 
-def _spread_lines(spread: dict, modes: dict | None) -> list[str]:
+def _spread_lines(spread: dict) -> list[str]:
     """The spreads' section: NLL against constant velocity, coverage, the calibration goals."""
     nll = spread["nll"]
     below = all(m < c for m, c in zip(nll["model_mixture"], nll["constant_velocity"], strict=True))
@@ -118,13 +118,14 @@ def _spread_lines(spread: dict, modes: dict | None) -> list[str]:
         f"Median sigma of the most probable mode: longitudinal {_row(median['y'])} m, lateral {_row(median['x'])} m "
         "(1..5 s).",
     ]
-    if modes:
-        lines += [
-            "",
-            f"Over the {modes['modes']} modes: minADE {modes['min_ade_m']:.2f} m, minFDE {modes['min_fde_m']:.2f} m; "
-            f"the most probable mode's ADE {modes['best_mode_ade_m']:.2f} m, FDE {modes['best_mode_fde_m']:.2f} m.",
-        ]
     return lines
+
+
+def _modes_line(modes: dict) -> str:
+    return (
+        f"Over the {modes['modes']} modes: minADE {modes['min_ade_m']:.2f} m, minFDE {modes['min_fde_m']:.2f} m; "
+        f"the most probable mode's ADE {modes['best_mode_ade_m']:.2f} m, FDE {modes['best_mode_fde_m']:.2f} m."
+    )
 
 
 def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: str) -> str:
@@ -187,15 +188,9 @@ def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: st
             if name in lc:
                 lines.append(f"| {name} | {_row(lc[name]['rmse_lat_m'])} | {_row(lc[name]['rmse_m'])} |")
     if "spread" in metrics:
-        lines += _spread_lines(metrics["spread"], metrics.get("modes"))
-    elif "modes" in metrics:
-        m = metrics["modes"]
-        lines += [
-            "",
-            f"Over the {m['modes']} modes: minADE {m['min_ade_m']:.2f} m, minFDE {m['min_fde_m']:.2f} m; the most "
-            f"probable mode's ADE {m['best_mode_ade_m']:.2f} m, FDE {m['best_mode_fde_m']:.2f} m. (This model has no "
-            "spreads.)",
-        ]
+        lines += _spread_lines(metrics["spread"])
+    if "modes" in metrics:
+        lines += ["", _modes_line(metrics["modes"])]
     change = metrics.get("change_detection")
     if change:
         per = change["per_class"]["change"]

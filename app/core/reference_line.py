@@ -244,12 +244,7 @@ class ReferenceLine:
 
         Defined for any s and d: beyond the line's ends it is continued straight along its first
         and last segments; outside the band the formula goes on (one-to-one only inside it)."""
-        s = np.asarray(s, dtype=np.float64)
-        d = np.asarray(d, dtype=np.float64)
-        s, d = np.broadcast_arrays(s, d)
-        seg = np.maximum(np.searchsorted(self._inverse_s, s, side="right") - 1, 0)  # row 0 for s before it
-        t = self._inverse[seg]  # (..., 10)
-        u, d = ((s - t[..., 8]) * t[..., 9])[..., None], d[..., None]
+        t, u, d = self._inverse_terms(s, d)
         xy = t[..., 0:2] + d * t[..., 2:4] + u * (t[..., 4:6] + d * t[..., 6:8])
         return xy[..., 0], xy[..., 1]
 
@@ -262,16 +257,20 @@ class ReferenceLine:
         sigma_s^2 along along^T + sigma_d^2 across across^T. On a straight line they are the
         unit tangent and normal; on a bend they stretch or shrink off the line, as the frame does.
         """
+        t, u, d = self._inverse_terms(s, d)
+        along = t[..., 9][..., None] * (t[..., 4:6] + d * t[..., 6:8])
+        across = t[..., 2:4] + u * t[..., 6:8]
+        return along, across
+
+    def _inverse_terms(self, s, d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For road points s, d (any one shape, m): each one's segment row of the inverse table
+        (..., 10), its fraction u along that segment (..., 1) and d (..., 1)."""
         s = np.asarray(s, dtype=np.float64)
         d = np.asarray(d, dtype=np.float64)
         s, d = np.broadcast_arrays(s, d)
-        seg = np.maximum(np.searchsorted(self._inverse_s, s, side="right") - 1, 0)
+        seg = np.maximum(np.searchsorted(self._inverse_s, s, side="right") - 1, 0)  # row 0 for s before it
         t = self._inverse[seg]
-        inv_len = t[..., 9][..., None]
-        u, d = ((s - t[..., 8]) * t[..., 9])[..., None], d[..., None]
-        along = inv_len * (t[..., 4:6] + d * t[..., 6:8])
-        across = t[..., 2:4] + u * t[..., 6:8]
-        return along, across
+        return t, ((s - t[..., 8]) * t[..., 9])[..., None], d[..., None]
 
     def _world(self, seg: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """(..., 2) world points at fraction u along segment seg and offset d (module docstring):
