@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from app.core import contract, features, kinematics, road
+from app.core import contract, features, kinematics, road, surroundings
 from app.core.manifest import ManifestError, load_manifest
 
 
@@ -69,17 +69,38 @@ class PredictionPipeline:
     """The paper's pipeline around two networks given as functions (ONNX Runtime sessions when
     serving, PyTorch modules in the parity tests), so that both run the very same steps."""
 
-    def __init__(self, intention_fn: FeatureFn, trajectory_fn: TrajectoryFn, default_markings: np.ndarray):
+    def __init__(
+        self,
+        intention_fn: FeatureFn,
+        trajectory_fn: TrajectoryFn,
+        default_markings: np.ndarray,
+        feature_names: tuple[str, ...] = contract.FEATURE_NAMES,
+    ):
         self._intention_fn = intention_fn
         self._trajectory_fn = trajectory_fn
         self.default_markings = road.validate_markings(default_markings)
         self.time_s = kinematics.longitudinal_integration(contract.HORIZON_STEPS, contract.DT_S)[0]
+        self.feature_names = tuple(feature_names)
 
-    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None) -> Predictions:
+    @property
+    def uses_surroundings(self) -> bool:
+        """True if the networks see the surrounding vehicles: callers then pass surroundings
+        (app.core.surroundings.scene_surroundings); without them every track is alone."""
+        return contract.uses_surroundings(self.feature_names)
+
+    def predict(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        markings: np.ndarray | None = None,
+        neighbours: np.ndarray | None = None,
+    ) -> Predictions:
         """Predicts N tracks on one road.
 
         x, y: (N, HISTORY_STEPS) m, oldest first, already validated (finite, on the road);
-        markings: (M,) m, validated; None means the model's own road.
+        markings: (M,) m, validated; None means the model's own road. neighbours: (N,
+        HISTORY_STEPS, N_SURROUNDING) float32, each track's surroundings in its scene, read only by
+        a model that uses them; None: no other vehicle seen (a lone track).
         """
         markings = self.default_markings if markings is None else markings
         tracks = features.smooth_tracks(x, y)
@@ -88,6 +109,10 @@ class PredictionPipeline:
         # (3, N) target centre of every (intention, track) pair; the batch is intention-major.
         centres = road.target_centre(lane[None, :], intentions[:, None], markings)
         per_intention = features.features_per_target(tracks, markings, centres)  # (3, N, T, F)
+        if self.uses_surroundings:
+            if neighbours is None:
+                neighbours = surroundings.empty_surroundings(tracks.x.shape)
+            per_intention = features.with_surroundings(per_intention, neighbours)
         # The intention network's input takes x_dev from the current lane's centre
         # (features.intention_features), which is keep's target: the same tensor.
         probabilities = self._intention_fn(per_intention[contract.KEEP]).astype(np.float64)
@@ -173,6 +198,7 @@ class Predictor(PredictionPipeline):
             lambda f: intention.run([contract.INTENTION_OUTPUT], {contract.INTENTION_INPUT: f})[0],
             trajectory_fn,
             np.asarray(self.manifest.road.markings, dtype=np.float64),
+            tuple(self.manifest.contract["features"]),
         )
 
     @property

@@ -20,8 +20,10 @@ from training import baselines, metrics, spread_metrics
 CHUNK = 4096  # windows per predictor call: bounded memory, batches large enough to be fast
 
 
-def predict_windows(pipeline: PredictionPipeline, windows) -> Predictions:
-    """Runs the pipeline over every window of a WindowSet, road by road, in chunks."""
+def predict_windows(pipeline: PredictionPipeline, windows, alone: bool = False) -> Predictions:
+    """Runs the pipeline over every window of a WindowSet, road by road, in chunks, each window
+    with its surroundings (WindowSet.surroundings) if the model sees them; alone=True: as a lone
+    track (no other vehicle seen, a single-track request)."""
     n = len(windows)
     probabilities = np.empty((n, len(contract.INTENTIONS)))
     mode_x = np.empty((n, len(contract.INTENTIONS), contract.HORIZON_STEPS))
@@ -31,7 +33,10 @@ def predict_windows(pipeline: PredictionPipeline, windows) -> Predictions:
         rows = np.flatnonzero(windows.road_index == road_index)
         for start in range(0, rows.size, CHUNK):
             idx = rows[start : start + CHUNK]
-            out = pipeline.predict(windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float))
+            neighbours = None if alone or not pipeline.uses_surroundings else windows.surroundings[idx]
+            out = pipeline.predict(
+                windows.x_hist[idx], windows.y_hist[idx], np.asarray(markings, dtype=float), neighbours
+            )
             probabilities[idx], mode_x[idx], mode_y[idx] = out.probabilities, out.mode_x, out.mode_y
             if out.sigma_x is not None and out.sigma_y is not None:
                 if sigma_x is None or sigma_y is None:
@@ -57,6 +62,7 @@ def no_intention_pipeline(predictor: Predictor) -> PredictionPipeline | None:
         lambda f: np.broadcast_to(keep_only, (f.shape[0], len(keep_only))),
         lambda f: session.run([contract.TRAJECTORY_OUTPUT], {contract.TRAJECTORY_INPUT: f})[0],
         predictor.default_markings,
+        predictor.feature_names,
     )
 
 

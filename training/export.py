@@ -42,10 +42,24 @@ class ExportError(RuntimeError):
     """An exported graph disagrees with its PyTorch module, or the directory cannot be written."""
 
 
+def n_features_of(module: torch.nn.Module) -> int:
+    """Input features per step of a network (IntentionNet, TrajectoryNet or a wrapper of one)."""
+    return next(m for m in module.modules() if isinstance(m, torch.nn.LSTM)).input_size
+
+
+def feature_set_of(module: torch.nn.Module) -> tuple[str, ...]:
+    """The contract's feature set (names) a network's input width stands for."""
+    n = n_features_of(module)
+    for names in contract.FEATURE_SETS:
+        if len(names) == n:
+            return names
+    raise ExportError(f"a network with {n} input features matches no feature set of the contract")
+
+
 def export_onnx(module: torch.nn.Module, path: Path, input_name: str, output_names: list[str]) -> None:
     """Writes `module` as ONNX with a dynamic batch axis on its input and every output."""
     module = module.eval()
-    example = torch.zeros(2, contract.HISTORY_STEPS, contract.N_FEATURES)
+    example = torch.zeros(2, contract.HISTORY_STEPS, n_features_of(module))
     with warnings.catch_warnings():
         # The TorchScript exporter warns about its own future; it still makes a single fused
         # LSTM node, which ONNX Runtime runs fastest.
@@ -146,7 +160,7 @@ def write_model_dir(
         manifest = Manifest(
             **dict(description),
             normalisation=_normalisation(intention_net, trajectory_net),
-            contract=contract.contract_dict(),
+            contract=contract.contract_dict(feature_set_of(intention_net)),
             files=Files(intention=INTENTION_FILE, trajectory=TRAJECTORY_FILE),
             ablations={name: f"ablation_{name}.onnx" for name in ablations},
             pytorch_weights=PYTORCH_FILE,
@@ -183,9 +197,10 @@ def update_manifest(model_dir: str | Path, **fields) -> Manifest:
 def load_pytorch_networks(model_dir: str | Path) -> dict[str, torch.nn.Module]:
     """The PyTorch modules of an exported model, by role (intention, trajectory, ablations)."""
     states = torch.load(Path(model_dir) / PYTORCH_FILE, weights_only=True)
-    zeros, ones = np.zeros(contract.N_FEATURES), np.ones(contract.N_FEATURES)
     modules = {}
     for role, state in states.items():
+        n_features = int(state["normalise.mean"].shape[0])
+        zeros, ones = np.zeros(n_features), np.ones(n_features)
         if role == "intention":
             module = IntentionNet(zeros, ones)
         else:

@@ -1,8 +1,10 @@
 """The two networks of the paper (III-A, III-D), in PyTorch.
 
-Both take raw features (B, HISTORY_STEPS, N_FEATURES) in FEATURE_NAMES order and normalise them
-inside, with statistics of the training split stored as buffers: the exported ONNX graphs then
-take raw features and return physical units, and no caller can apply the wrong statistics.
+Both take raw features (B, HISTORY_STEPS, F) in the order of their feature set (the paper's
+contract.FEATURE_NAMES, or contract.SCENE_FEATURE_NAMES with the surroundings; F is the length of
+the normalisation statistics they are built with) and normalise them inside, with statistics of
+the training split stored as buffers: the exported ONNX graphs then take raw features and return
+physical units, and no caller can apply the wrong statistics.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, N_FEATURES, TRAJECTORY_OUTPUTS, X_DEV, X_DEV_DOT
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, TRAJECTORY_OUTPUTS, X_DEV, X_DEV_DOT
 from app.core.manifest import SPREAD_COLUMNS
 
 LOG_SPREAD_RANGE = (-7.0, 5.0)
@@ -22,9 +24,13 @@ unbounded linear output could overflow to inf on a far-out input, and a NaN answ
 class _Normaliser(nn.Module):
     def __init__(self, mean: np.ndarray, std: np.ndarray):
         super().__init__()
-        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32).reshape(N_FEATURES))
+        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32).reshape(-1))
         # Guard constant features (std 0) against division by zero.
-        self.register_buffer("std", torch.as_tensor(np.maximum(std, 1e-6), dtype=torch.float32))
+        self.register_buffer("std", torch.as_tensor(np.maximum(std, 1e-6), dtype=torch.float32).reshape(-1))
+
+    @property
+    def n_features(self) -> int:
+        return int(self.mean.shape[0])
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return (features - self.mean) / self.std
@@ -36,7 +42,7 @@ class IntentionNet(nn.Module):
     def __init__(self, feature_mean: np.ndarray, feature_std: np.ndarray, hidden: int = 64):
         super().__init__()
         self.normalise = _Normaliser(feature_mean, feature_std)
-        self.lstm = nn.LSTM(N_FEATURES, hidden, batch_first=True)
+        self.lstm = nn.LSTM(self.normalise.n_features, hidden, batch_first=True)
         self.head = nn.Linear(hidden, len(INTENTIONS))
 
     def logits(self, features: torch.Tensor) -> torch.Tensor:
@@ -76,7 +82,7 @@ class TrajectoryNet(nn.Module):
     ):
         super().__init__()
         self.normalise = _Normaliser(feature_mean, feature_std)
-        self.lstm = nn.LSTM(N_FEATURES, hidden, batch_first=True)
+        self.lstm = nn.LSTM(self.normalise.n_features, hidden, batch_first=True)
         self.head = nn.Linear(hidden, HORIZON_STEPS * len(TRAJECTORY_OUTPUTS))
         self.register_buffer("output_scale", torch.as_tensor(output_scale, dtype=torch.float32).reshape(2))
         # (H,) s, the times the last lateral speed is multiplied by in the skip; all zeros is the

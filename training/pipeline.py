@@ -6,6 +6,7 @@ import dataclasses
 import datetime as dt
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -30,6 +31,11 @@ from training.train import EpochLog, TrainConfig, train_intention, train_traject
 
 REPORT_DIR = "report"
 TRAINING_LOG = "training_log.jsonl"
+
+
+def _progress(*parts) -> None:
+    """Progress for the person running the command: standard error, as the README promises."""
+    print(*parts, file=sys.stderr, flush=True)
 
 
 def window_config_from(d: dict) -> WindowConfig:
@@ -79,7 +85,7 @@ def train_and_export(
 
     splits = load_splits(data, road, window_config, seed)
     counts = split_counts(splits.windows)
-    print(f"windows: {counts}")
+    _progress(f"windows: {counts}")
     if min(counts["train"]["windows"], counts["val"]["windows"]) == 0:
         raise SystemExit("not enough vehicles for a train / val / test split: give more data")
     inputs = {name: network_inputs(w) for name, w in splits.windows.items() if name in ("train", "val")}
@@ -98,17 +104,19 @@ def train_and_export(
     log_ratio = log_prior_ratio(
         intention_inputs["train"].intention, intention_summary["class_weights"], inputs["train"].intention
     )
-    calibration = choose_shift(intention_net, log_ratio, inputs["val"].intention_features, inputs["val"].intention)
+    val_intention_input = inputs["val"].features_for("intention", config.n_features)
+    calibration = choose_shift(intention_net, log_ratio, val_intention_input, inputs["val"].intention)
+    del val_intention_input
     apply_shift(intention_net, calibration["shift"])
     intention_summary["prior_shift"] = calibration
-    print(f"intention prior shift: alpha {calibration['alpha']} (val macro-F1 {calibration['val_macro_f1']})")
+    _progress(f"intention prior shift: alpha {calibration['alpha']} (val macro-F1 {calibration['val_macro_f1']})")
     trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
     spread_summary = train_spread(trajectory_net, inputs["train"], inputs["val"], seed, log) if config.spread else None
     ablation_net, ablation_summary = train_trajectory(inputs["train"], inputs["val"], config, log, with_intention=False)
 
     roads = {r.road.name: list(r.road.markings) for r in splits.recordings}
     if len(roads) > 1:
-        print(f"note: several roads {sorted(roads)}; the manifest's default road is the first")
+        _progress(f"note: several roads {sorted(roads)}; the manifest's default road is the first")
     road_name, markings = next(iter(roads.items()))
     trained_on = describe_data(data)
     trained_on["statistics"] = dataset_statistics(splits.recordings, splits.windows, splits.events)
@@ -142,7 +150,7 @@ def train_and_export(
         spread_summary,
     )
     shutil.move(str(log_path), out_dir / TRAINING_LOG)
-    print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
+    _progress(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
         evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)
     return out_dir
@@ -155,7 +163,7 @@ def _export(out_dir, intention_net, trajectory_net, description, val: NetworkInp
         intention_net,
         trajectory_net,
         description,
-        val.trajectory_features[:64],
+        val.features_for("trajectory", trajectory_net.normalise.n_features, slice(0, 64)),
         ablations,
         spread_calibration=spread_summary["calibration"] if spread_summary else None,
     )
@@ -187,7 +195,7 @@ def train_spread(
         summary["calibration"] = calibrate_scale(trajectory_net, frozen_errors(trajectory_net, windows), rule)
         summary["calibration"]["on"] = f"{described} ({len(windows)} windows)"
     summary["wall_time_s"] = round(time.monotonic() - started, 1)
-    print(
+    _progress(
         f"spread head: val NLL {summary['val_nll_per_number']:.3f} per number "
         f"(constant spread {summary['val_nll_constant_spread']:.3f}), "
         f"calibration ({summary['calibration']['rule']}) worst coverage miss "
@@ -263,7 +271,7 @@ def add_spread_and_export(
     with (out_dir / TRAINING_LOG).open("w") as fh:
         fh.write(old_log.read_text() if old_log.is_file() else "")
         fh.writelines(json.dumps(row) + "\n" for row in log.rows)
-    print(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
+    _progress(f"exported {out_dir} after {time.monotonic() - started:.0f} s")
     if evaluate:
         evaluate_model(out_dir, data, out_dir / REPORT_DIR, "test", road, command, splits=splits)
     return out_dir
@@ -330,10 +338,13 @@ def evaluate_model(
         "Intention probability against time to the crossing (paper Fig. 6)": plots.plot_intention_vs_time(
             artefacts["series"], out_dir / "intention_vs_time.png"
         ).name,
-        "Example predictions with their modes (paper Fig. 5)": plots.plot_examples(
-            _examples(windows, artefacts["predictions"]), out_dir / "examples.png"
-        ).name,
     }
+    # A figure that draws recorded vehicles is an extract of the recording: highD may not be
+    # redistributed, extracts included, so its vehicles are never drawn (aggregates only).
+    if not any(f["kind"] == "highd" for f in data_kind["files"]):
+        plot_files["Example predictions with their modes (paper Fig. 5)"] = plots.plot_examples(
+            _examples(windows, artefacts["predictions"]), out_dir / "examples.png"
+        ).name
     if "spread" in result:
         plot_files["Reliability of the spreads (observed against nominal coverage)"] = plots.plot_reliability(
             result["spread"], out_dir / "reliability.png"
@@ -342,5 +353,5 @@ def evaluate_model(
     write_report(out_dir / "report.md", render(result, manifest, plot_files, command))
     if split == "test" and out_dir.resolve() == (model_dir / REPORT_DIR).resolve():
         update_manifest(model_dir, metrics=result)
-    print(f"wrote {out_dir / 'report.md'}")
+    _progress(f"wrote {out_dir / 'report.md'}")
     return result

@@ -7,15 +7,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import features, road
-from app.core.contract import HORIZON_STEPS
+from app.core.contract import HORIZON_STEPS, N_FEATURES
 
 
 @dataclass
 class NetworkInputs:
-    """Everything both networks train and evaluate on, for N windows (H = HORIZON_STEPS)."""
+    """Everything both networks train and evaluate on, for N windows (H = HORIZON_STEPS, T the
+    history's steps, F = contract.N_FEATURES, S = surroundings.N_SURROUNDING)."""
 
-    intention_features: np.ndarray  # (N, 50, 8) float32, x_dev from the current lane's centre
-    trajectory_features: np.ndarray  # (N, 50, 8) float32, x_dev from the true target lane's centre
+    intention_features: np.ndarray  # (N, T, F) float32, x_dev from the current lane's centre
+    trajectory_features: np.ndarray  # (N, T, F) float32, x_dev from the true target lane's centre
     intention: np.ndarray  # (N,) int64 true intention (KEEP / LEFT / RIGHT)
     y0: np.ndarray  # (N,) m, smoothed longitudinal position at the last observed step
     v0: np.ndarray  # (N,) m/s, smoothed longitudinal speed there: the anchor of eq. 9-10
@@ -25,17 +26,36 @@ class NetworkInputs:
     x_dev_true: np.ndarray  # (N, H) m, true future x minus target_centre (eq. 2)
     x_dev_keep_true: np.ndarray  # (N, H) m, true future x minus keep_centre (no-intention ablation)
     road_index: np.ndarray | None = None  # (N,) int64 road of each window (WindowSet.road_index)
+    # (N, T, S) float32, the vehicles around each step (WindowSet.surroundings): appended to both
+    # feature tensors by a model that sees them (contract.SCENE_FEATURE_NAMES), kept apart here
+    # so that the two tensors do not hold two copies of them
+    surroundings: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.intention.shape[0])
+
+    def features_for(self, network: str, n_features: int, rows=slice(None)) -> np.ndarray:
+        """(n, T, n_features) float32 input of one network for the windows `rows`.
+
+        network: "intention" (x_dev from the current lane: the intention network and the
+        no-intention ablation) or "trajectory" (from the true target lane); n_features: the
+        network's input width, contract.N_FEATURES, or more for one that sees the surroundings
+        (contract.SCENE_FEATURE_NAMES), whose columns are then appended.
+        """
+        own = (self.intention_features if network == "intention" else self.trajectory_features)[rows]
+        if n_features == N_FEATURES:
+            return own
+        if self.surroundings is None:
+            raise ValueError("a network with surroundings needs NetworkInputs.surroundings")
+        return features.with_surroundings(own, self.surroundings[rows])
 
 
 def network_inputs(windows) -> NetworkInputs:
     """Builds NetworkInputs from a training.data.windows.WindowSet, one road at a time."""
     n = len(windows)
     out = {
-        "intention_features": np.empty((n, windows.x_hist.shape[1], 8), np.float32),
-        "trajectory_features": np.empty((n, windows.x_hist.shape[1], 8), np.float32),
+        "intention_features": np.empty((n, windows.x_hist.shape[1], N_FEATURES), np.float32),
+        "trajectory_features": np.empty((n, windows.x_hist.shape[1], N_FEATURES), np.float32),
         "y0": np.empty(n),
         "v0": np.empty(n),
         "target_centre": np.empty(n),
@@ -64,5 +84,6 @@ def network_inputs(windows) -> NetworkInputs:
         x_dev_true=windows.x_fut - out["target_centre"][:, None],
         x_dev_keep_true=windows.x_fut - out["keep_centre"][:, None],
         road_index=np.asarray(windows.road_index, dtype=np.int64),
+        surroundings=windows.surroundings,
         **out,
     )

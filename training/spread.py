@@ -58,14 +58,14 @@ def frozen_errors(net: TrajectoryNet, inputs: NetworkInputs) -> tuple[np.ndarray
     window; errors (N, H, 2) float32 m, true minus predicted position, [..., 0] longitudinal y,
     [..., 1] lateral x), with each window's true target lane."""
     time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
-    features = torch.from_numpy(inputs.trajectory_features)
     hidden, errors = [], []
     net.eval()
     with torch.no_grad():
         for start in range(0, len(inputs), CHUNK):
             rows = slice(start, start + CHUNK)
-            h = net.last_hidden(features[rows])
-            out = net.outputs_from_hidden(h, features[rows]).numpy().astype(np.float64)
+            features = torch.from_numpy(inputs.features_for("trajectory", net.normalise.n_features, rows))
+            h = net.last_hidden(features)
+            out = net.outputs_from_hidden(h, features).numpy().astype(np.float64)
             y_pred = inputs.v0[rows, None] * time_s + out[..., 0] @ K.T
             lon = inputs.y_rel_true[rows] - y_pred
             lat = inputs.x_dev_true[rows] - out[..., 1]

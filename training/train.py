@@ -24,8 +24,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, X_DEV, X_DEV_DOT
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS, N_FEATURES, SCENE_FEATURE_NAMES, X_DEV, X_DEV_DOT
 from app.core.kinematics import longitudinal_integration
+from training.augment import NeighbourHiding
 from training.models import IntentionNet, TrajectoryNet, skip_times
 from training.prepare import NetworkInputs
 
@@ -65,7 +66,21 @@ class TrainConfig:
     # The trajectory network's spread head (training.spread): per-step standard deviations of the
     # positions, fitted after the network with it frozen, so the points do not change.
     spread: bool = True
+    # The surrounding vehicles as inputs of every network (contract.SCENE_FEATURE_NAMES), hidden at
+    # random in training batches (training.augment) so that a missing one reads as not seen.
+    surroundings: bool = True
+    neighbour_slot_hide_p: float = 0.2
+    neighbour_scene_hide_p: float = 0.1
     threads: int = 2
+
+    @property
+    def n_features(self) -> int:
+        """Input width of every network this config trains."""
+        return len(SCENE_FEATURE_NAMES) if self.surroundings else N_FEATURES
+
+    @property
+    def hiding(self) -> NeighbourHiding:
+        return NeighbourHiding(self.neighbour_slot_hide_p, self.neighbour_scene_hide_p)
 
 
 class EpochLog:
@@ -89,6 +104,42 @@ def feature_statistics(features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-feature mean and std (F,) over all windows and steps of (N, T, F) training features."""
     flat = features.reshape(-1, features.shape[-1]).astype(np.float64)
     return flat.mean(axis=0), flat.std(axis=0)
+
+
+def input_statistics(inputs: NetworkInputs, network: str, n_features: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n_features,) mean and std of a network's training inputs (NetworkInputs.features_for),
+    the surroundings' columns taken apart so that the whole tensor is never built."""
+    own = inputs.intention_features if network == "intention" else inputs.trajectory_features
+    mean, std = feature_statistics(own)
+    if n_features > N_FEATURES:
+        around_mean, around_std = feature_statistics(inputs.surroundings)
+        mean, std = np.concatenate([mean, around_mean]), np.concatenate([std, around_std])
+    return mean, std
+
+
+class FeatureBatches:
+    """Input batches of one network on one split: NetworkInputs.features_for of the rows asked,
+    with neighbours hidden at random (training.augment) when hiding is given (training only)."""
+
+    def __init__(
+        self,
+        inputs: NetworkInputs,
+        network: str,
+        n_features: int,
+        hiding: NeighbourHiding | None = None,
+        seed: int = 0,
+    ):
+        self.inputs, self.network, self.n_features = inputs, network, n_features
+        self.hiding = hiding if n_features > N_FEATURES else None
+        self._rng = np.random.default_rng(seed + 7)  # its own stream: the epoch draws stay as they were
+
+    def __call__(self, idx: np.ndarray) -> torch.Tensor:
+        """(B, T, n_features) float32 features of the rows idx (B,)."""
+        if self.hiding is None:
+            return torch.from_numpy(np.ascontiguousarray(self.inputs.features_for(self.network, self.n_features, idx)))
+        own = self.inputs.intention_features if self.network == "intention" else self.inputs.trajectory_features
+        around = self.hiding.apply(self.inputs.surroundings[idx], self._rng)
+        return torch.from_numpy(np.concatenate([own[idx], around], axis=-1))
 
 
 def class_weights(labels: np.ndarray, power: float) -> np.ndarray:
@@ -205,19 +256,20 @@ def _fit(
 
 def train_intention(train: NetworkInputs, val: NetworkInputs, config: TrainConfig, log: EpochLog):
     """Trains the intention network; returns (IntentionNet, summary dict)."""
-    mean, std = feature_statistics(train.intention_features)
+    n = config.n_features
+    mean, std = input_statistics(train, "intention", n)
     torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
     model = IntentionNet(mean, std)
     weights = torch.as_tensor(class_weights(train.intention, config.class_weight_power), dtype=torch.float32)
     criterion = nn.CrossEntropyLoss(weight=weights)
     data = {
-        "train": (torch.from_numpy(train.intention_features), torch.from_numpy(train.intention)),
-        "val": (torch.from_numpy(val.intention_features), torch.from_numpy(val.intention)),
+        "train": (FeatureBatches(train, "intention", n, config.hiding, config.seed), torch.from_numpy(train.intention)),
+        "val": (FeatureBatches(val, "intention", n), torch.from_numpy(val.intention)),
     }
 
     def loss_fn(idx, split):
-        features, labels = data[split]
-        return criterion(model.logits(features[idx]), labels[idx])
+        batch, labels = data[split]
+        return criterion(model.logits(batch(idx)), labels[idx])
 
     draw = draw_weights(train.road_index) if config.balance_roads else None
     summary = _fit("intention", model, loss_fn, len(train), len(val), config, log, draw)
@@ -236,30 +288,34 @@ def train_trajectory(
     matrices (as a fixed linear map), so the network is trained for the error that is reported.
     """
     label = "trajectory" if with_intention else "no_intention"
-    pick = (
-        (lambda d: (d.trajectory_features, d.x_dev_true))
-        if with_intention
-        else (lambda d: (d.intention_features, d.x_dev_keep_true))
-    )
-    features_train, x_dev_train = pick(train)
-    mean, std = feature_statistics(features_train)
+    network = "trajectory" if with_intention else "intention"
+    pick = (lambda d: d.x_dev_true) if with_intention else (lambda d: d.x_dev_keep_true)
+    n = config.n_features
+    x_dev_train = pick(train)
+    mean, std = input_statistics(train, network, n)
+    own_train = train.trajectory_features if with_intention else train.intention_features
     # The dense layer's lateral outputs are scaled to the spread of what is left after the skip.
-    skip_end = features_train[:, -1, X_DEV].astype(np.float64)
-    skip_end = skip_end + features_train[:, -1, X_DEV_DOT] * skip_times(config.velocity_skip)[-1]
+    skip_end = own_train[:, -1, X_DEV].astype(np.float64)
+    skip_end = skip_end + own_train[:, -1, X_DEV_DOT] * skip_times(config.velocity_skip)[-1]
     x_scale = float(np.std(x_dev_train[:, -1] - skip_end))
     torch.manual_seed(config.seed)  # before the model: its initial weights are drawn here
     model = TrajectoryNet(mean, std, np.array([1.0, max(x_scale, 0.1)]), velocity_skip=config.velocity_skip)
     time_s, K = longitudinal_integration(HORIZON_STEPS, DT_S)
     time_t = torch.tensor(time_s, dtype=torch.float32)  # a copy: the core's arrays are read-only
     K_t = torch.tensor(K, dtype=torch.float32)
-    data = {}
+    data, batches = (
+        {},
+        {
+            "train": FeatureBatches(train, network, n, config.hiding, config.seed),
+            "val": FeatureBatches(val, network, n),
+        },
+    )
     for split, d in (("train", train), ("val", val)):
-        f, x_dev = pick(d)
-        data[split] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (f, d.v0, d.y_rel_true, x_dev))
+        data[split] = tuple(torch.as_tensor(a, dtype=torch.float32) for a in (d.v0, d.y_rel_true, pick(d)))
 
     def loss_fn(idx, split):
-        features, v0, y_rel, x_dev = (a[idx] for a in data[split])
-        out = model(features)
+        v0, y_rel, x_dev = (a[idx] for a in data[split])
+        out = model(batches[split](idx))
         y_pred = v0[:, None] * time_t + out[..., 0] @ K_t.T
         lon = torch.mean((y_pred - y_rel) ** 2)
         lat = torch.mean((out[..., 1] - x_dev) ** 2)

@@ -24,7 +24,7 @@ INTENTIONS: tuple[str, ...] = ("keep", "left", "right")
 
 KEEP, LEFT, RIGHT = range(3)
 
-FEATURE_NAMES: tuple[str, ...] = (
+FEATURE_NAMES: tuple[str, ...] = (  # the paper's inputs: the target vehicle's own motion
     "x_rel",  # m, lateral offset from the nearest lane marking (paper eq. 1)
     "x_rel_dot",  # m/s, its first time derivative
     "x_rel_ddot",  # m/s^2, its second time derivative
@@ -35,38 +35,81 @@ FEATURE_NAMES: tuple[str, ...] = (
     "a_y",  # m/s^2, longitudinal acceleration
 )
 N_FEATURES = len(FEATURE_NAMES)
+"""Columns of the paper's feature set; a model's own count is len(its manifest's features)."""
 X_DEV = FEATURE_NAMES.index("x_dev")
 """Index of the one feature that depends on the target lane."""
 X_DEV_DOT = FEATURE_NAMES.index("x_dev_dot")
 """Index of the lateral speed (m/s) as the networks see it."""
 
+NEIGHBOUR_SLOTS: tuple[str, ...] = (
+    "left_lead",
+    "left_follow",
+    "lead",
+    "follow",
+    "right_lead",
+    "right_follow",
+)
+"""The surrounding vehicles a model with surroundings sees at every history step: the nearest vehicle
+ahead (lead) and behind (follow) in the lane to the left, the target's own lane and the lane to the
+right (app.core.surroundings says how they are found)."""
+NEIGHBOUR_QUANTITIES: tuple[str, ...] = (
+    "gap",  # m, |y_neighbour - y_target| along the road, NEIGHBOUR_RANGE_M when not seen
+    "dv",  # m/s, v_neighbour - v_target (longitudinal speeds), 0 when not seen or not known
+    "seen",  # 1 if a vehicle is in the slot within NEIGHBOUR_RANGE_M, else 0
+)
+SURROUNDING_FEATURES: tuple[str, ...] = tuple(
+    f"{slot}_{quantity}" for slot in NEIGHBOUR_SLOTS for quantity in NEIGHBOUR_QUANTITIES
+) + (
+    "left_lane_exists",  # 1 if the road has a lane left of the target's current one, else 0
+    "right_lane_exists",  # 1 if it has one to the right
+)
+"""Columns appended to FEATURE_NAMES by a model that sees the surrounding vehicles."""
+SCENE_FEATURE_NAMES: tuple[str, ...] = FEATURE_NAMES + SURROUNDING_FEATURES
+"""The feature set of a model with surroundings: its own motion first (so X_DEV and X_DEV_DOT
+keep their indices), then the surroundings."""
+FEATURE_SETS: tuple[tuple[str, ...], ...] = (FEATURE_NAMES, SCENE_FEATURE_NAMES)
+"""Every feature set this code can build; a manifest must declare one of them."""
+NEIGHBOUR_RANGE_M = 100.0
+"""How far ahead and behind a surrounding vehicle counts as one, m: beyond it the slot is empty,
+whatever the sensor's range, so that a model sees the same scene from any sensor that reaches it."""
+
+
+def uses_surroundings(feature_names) -> bool:
+    """True if a model with these input features (its manifest's contract.features) sees the
+    surrounding vehicles."""
+    return tuple(feature_names) == SCENE_FEATURE_NAMES
+
+
 TRAJECTORY_OUTPUTS: tuple[str, ...] = ("a_y", "x_dev")
 """Per future step the trajectory network predicts a_y (m/s^2) and x_dev (m), in this order."""
 
-# ONNX tensor names, shared by export and serving. Batch axis first and dynamic everywhere.
-INTENTION_INPUT = "features"  # (B, HISTORY_STEPS, N_FEATURES) float32, raw units
+# ONNX tensor names, shared by export and serving. Batch axis first and dynamic everywhere;
+# F is the model's number of features (len of its manifest's contract.features).
+INTENTION_INPUT = "features"  # (B, HISTORY_STEPS, F) float32, raw units
 INTENTION_OUTPUT = "probabilities"  # (B, len(INTENTIONS)) float32, rows sum to 1
-TRAJECTORY_INPUT = "features"  # (B, HISTORY_STEPS, N_FEATURES) float32, raw units
+TRAJECTORY_INPUT = "features"  # (B, HISTORY_STEPS, F) float32, raw units
 TRAJECTORY_OUTPUT = "outputs"  # (B, HORIZON_STEPS, len(TRAJECTORY_OUTPUTS)) float32, raw units
 
 
-def contract_dict() -> dict:
-    """The contract as written into a manifest and compared against at load time."""
+def contract_dict(feature_names: tuple[str, ...] = FEATURE_NAMES) -> dict:
+    """The contract as written into a manifest and compared against at load time, for a model
+    whose inputs are feature_names (one of FEATURE_SETS)."""
+    n_features = len(feature_names)
     return {
         "version": CONTRACT_VERSION,
         "dt_s": DT_S,
         "history_steps": HISTORY_STEPS,
         "horizon_steps": HORIZON_STEPS,
         "intentions": list(INTENTIONS),
-        "features": list(FEATURE_NAMES),
+        "features": list(feature_names),
         "trajectory_outputs": list(TRAJECTORY_OUTPUTS),
         "tensors": {
             "intention": {
-                "input": {"name": INTENTION_INPUT, "shape": ["batch", HISTORY_STEPS, N_FEATURES]},
+                "input": {"name": INTENTION_INPUT, "shape": ["batch", HISTORY_STEPS, n_features]},
                 "output": {"name": INTENTION_OUTPUT, "shape": ["batch", len(INTENTIONS)]},
             },
             "trajectory": {
-                "input": {"name": TRAJECTORY_INPUT, "shape": ["batch", HISTORY_STEPS, N_FEATURES]},
+                "input": {"name": TRAJECTORY_INPUT, "shape": ["batch", HISTORY_STEPS, n_features]},
                 "output": {
                     "name": TRAJECTORY_OUTPUT,
                     "shape": ["batch", HORIZON_STEPS, len(TRAJECTORY_OUTPUTS)],
@@ -77,8 +120,12 @@ def contract_dict() -> dict:
 
 
 def contract_mismatches(manifest_contract: dict) -> list[str]:
-    """Names every field where a manifest's contract differs from this code's; empty if equal."""
-    expected = contract_dict()
+    """Names every field where a manifest's contract differs from this code's; empty if equal.
+
+    The manifest's features must be one of FEATURE_SETS; the rest is compared against the
+    contract of that feature set."""
+    declared = tuple(manifest_contract.get("features") or ())
+    expected = contract_dict(declared if declared in FEATURE_SETS else FEATURE_NAMES)
     problems = []
     for key, value in expected.items():
         if key not in manifest_contract:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import road
-from app.core.contract import DT_S, KEEP, N_FEATURES, X_DEV
+from app.core.contract import DT_S, FEATURE_NAMES, KEEP, N_FEATURES, SCENE_FEATURE_NAMES, X_DEV
 from app.core.smoothing import derivative_matrices
 
 
@@ -74,13 +74,40 @@ def assemble_features(tracks: SmoothedTracks, markings: np.ndarray, target_centr
     markings: (M,) m, validated (road.validate_markings); target_centre: (N,) m, the centre of the
     lane each track is assumed to head for (eq. 2), constant over its window.
     """
-    x_rel = tracks.x - road.nearest_marking(tracks.x, markings)
     x_dev = tracks.x - np.asarray(target_centre, dtype=np.float64)[:, None]
+    columns = {
+        "x_rel": tracks.x - road.nearest_marking(tracks.x, markings),
+        "x_rel_dot": tracks.x_dot,
+        "x_rel_ddot": tracks.x_ddot,
+        "x_dev": x_dev,
+        "x_dev_dot": tracks.x_dot,
+        "x_dev_ddot": tracks.x_ddot,
+        "v_y": tracks.v_y,
+        "a_y": tracks.a_y,
+    }
     out = np.empty(tracks.x.shape + (N_FEATURES,), dtype=np.float32)
-    for i, column in enumerate(
-        (x_rel, tracks.x_dot, tracks.x_ddot, x_dev, tracks.x_dot, tracks.x_ddot, tracks.v_y, tracks.a_y)
-    ):
-        out[..., i] = column
+    for i, name in enumerate(FEATURE_NAMES):
+        out[..., i] = columns[name]
+    return out
+
+
+def with_surroundings(own: np.ndarray, surroundings: np.ndarray) -> np.ndarray:
+    """The feature set of a model with surroundings (contract.SCENE_FEATURE_NAMES), float32.
+
+    own: (..., N, T, N_FEATURES), e.g. features_per_target's (K, N, T, F) or assemble_features';
+    surroundings: (N, T, N_SURROUNDING) (app.core.surroundings), the same for every leading index
+    (the surroundings do not depend on the target lane). Returns (..., N, T, len(SCENE_FEATURE_NAMES)).
+    """
+    surroundings = np.asarray(surroundings, dtype=np.float32)
+    if surroundings.shape != own.shape[-3:-1] + (len(SCENE_FEATURE_NAMES) - N_FEATURES,):
+        raise FeatureInputError(
+            f"surroundings have shape {surroundings.shape}, expected {own.shape[-3:-1]} + "
+            f"({len(SCENE_FEATURE_NAMES) - N_FEATURES},)",
+            "surroundings",
+        )
+    out = np.empty(own.shape[:-1] + (len(SCENE_FEATURE_NAMES),), dtype=np.float32)
+    out[..., :N_FEATURES] = own
+    out[..., N_FEATURES:] = surroundings
     return out
 
 

@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from app.core.contract import HISTORY_STEPS, HORIZON_STEPS
+from app.core.contract import HISTORY_STEPS, HORIZON_STEPS, N_FEATURES
+from app.core.surroundings import N_SURROUNDING
 from training.prepare import NetworkInputs
 from training.train import EpochLog, TrainConfig, _draw, draw_weights, train_intention, train_trajectory
 
 
 def _inputs(n: int, rng: np.random.Generator) -> NetworkInputs:
     """Random but well-formed inputs of n windows; the values only need to be trainable."""
-    features = rng.normal(size=(n, HISTORY_STEPS, 8)).astype(np.float32)
+    features = rng.normal(size=(n, HISTORY_STEPS, N_FEATURES)).astype(np.float32)
     x_dev = rng.normal(scale=0.3, size=(n, HORIZON_STEPS))
     return NetworkInputs(
         intention_features=features,
@@ -28,14 +29,17 @@ def _inputs(n: int, rng: np.random.Generator) -> NetworkInputs:
         keep_centre=np.full(n, 5.5),
         x_dev_true=x_dev,
         x_dev_keep_true=x_dev,
+        surroundings=rng.uniform(0.0, 1.0, (n, HISTORY_STEPS, N_SURROUNDING)).astype(np.float32),
     )
 
 
+@pytest.mark.parametrize("surroundings", [True, False], ids=["surroundings", "own-motion"])
 @pytest.mark.parametrize("train", [train_intention, train_trajectory], ids=["intention", "trajectory"])
-def test_the_same_seed_trains_the_same_network(train):
+def test_the_same_seed_trains_the_same_network(train, surroundings):
     rng = np.random.default_rng(7)
     train_set, val_set = _inputs(48, rng), _inputs(16, rng)
-    config = TrainConfig(max_epochs=2, batch_size=16)
+    # Hiding neighbours draws from its own generator: seeded too, or two runs would differ.
+    config = TrainConfig(max_epochs=2, batch_size=16, surroundings=surroundings)
 
     def weights(seed: int) -> dict[str, torch.Tensor]:
         net, _ = train(train_set, val_set, dataclasses.replace(config, seed=seed), EpochLog(None))

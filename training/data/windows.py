@@ -46,6 +46,7 @@ anticipation_s.)
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -58,11 +59,12 @@ import numpy as np
 from app.core import road
 from app.core.contract import CONTRACT_VERSION, DT_S, HISTORY_STEPS, HORIZON_STEPS, INTENTIONS, KEEP
 from app.core.features import current_lane_of, smooth_tracks
+from app.core.surroundings import N_SURROUNDING, causal_speed, point_surroundings
 from training.data.labels import LabelConfig, LaneChangeEvent, find_all_lane_changes
 from training.data.tracks import Recording
 
-FORMAT_VERSION = 1
-"""Layout of the saved .npz; bump when fields change."""
+FORMAT_VERSION = 2
+"""Layout of the saved .npz; bump when fields change (2: surroundings)."""
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 
@@ -114,6 +116,7 @@ _ARRAY_FIELDS: tuple[str, ...] = (
     "track_index",
     "end_frame",
     "road_index",
+    "surroundings",
 )
 
 
@@ -137,6 +140,9 @@ class WindowSet:
     track_index: np.ndarray  # (N,) int64 index into that recording's tracks
     end_frame: np.ndarray  # (N,) int64 frame number of the last observed step
     road_index: np.ndarray  # (N,) int64 index into roads
+    # (N, H, N_SURROUNDING) float32, the vehicles around each observed step (app.core.surroundings):
+    # every other vehicle of the recording seen at that frame
+    surroundings: np.ndarray
     roads: list[np.ndarray] = field(default_factory=list)  # lane markings (M,) m of each road
     sources: list[str] = field(default_factory=list)  # file of each recording
     meta: dict = field(default_factory=dict)  # how the set was made (configs, contract version)
@@ -250,6 +256,7 @@ class WindowSet:
             y_fut=np.zeros((0, horizon_steps)),
             time_to_crossing_s=np.zeros(0),
             vehicle_key=np.zeros(0, dtype=np.str_),
+            surroundings=np.zeros((0, history_steps, N_SURROUNDING), dtype=np.float32),
         )
         return cls(**arrays)
 
@@ -275,6 +282,24 @@ class _Flat:
     roads: list[np.ndarray]
     sources: list[str]
     gid: dict[tuple[int, int], int]  # (recording, track) -> global track id
+
+    @functools.cached_property
+    def surroundings(self) -> np.ndarray:
+        """(total steps, N_SURROUNDING) float32: the vehicles around every step of every track,
+        among all vehicles of its recording seen at the same frame (the core's rule, as the
+        service applies it to one scene)."""
+        track_of_step = np.repeat(np.arange(self.length.size), self.length)
+        step_in_track = np.arange(self.x.size) - self.offset[track_of_step]
+        lane = np.empty(self.x.size, dtype=np.int64)
+        lane_count = np.empty(self.x.size, dtype=np.int64)
+        for r, road_markings in enumerate(self.roads):
+            rows = np.flatnonzero(self.road[track_of_step] == r)
+            lane[rows] = road.current_lane(self.x[rows], road_markings)
+            lane_count[rows] = road_markings.size - 1
+        # Recordings' frames are distinct instants: a recording's vehicles never meet another's.
+        instant = (self.recording[track_of_step] << 32) + self.first_frame[track_of_step] + step_in_track
+        speed = causal_speed(self.y, step_in_track + 1)
+        return point_surroundings(instant, lane, self.y, speed, lane_count)
 
 
 def _road_index(roads: list[np.ndarray], markings: np.ndarray) -> int:
@@ -397,6 +422,7 @@ def _assemble(
     fut_idx = base[:, None] + np.arange(1, F + 1)  # (N, F)
     x_hist, y_hist = flat.x[hist_idx], flat.y[hist_idx]
     x_fut, y_fut = flat.x[fut_idx], flat.y[fut_idx]
+    surroundings = flat.surroundings[hist_idx]  # (N, H, N_SURROUNDING)
     road_index = flat.road[gid]
     # The service rejects tracks off the road (road.check_on_road); such windows cannot be served
     # and would only teach clipped lanes, so they are dropped, by the core's rule (road.off_road):
@@ -413,6 +439,7 @@ def _assemble(
     if not on_road.all():  # copying (N, H) arrays is the cost; skip it when nothing is dropped
         gid, end_step, road_index = gid[on_road], end_step[on_road], road_index[on_road]
         x_hist, y_hist, x_fut, y_fut = x_hist[on_road], y_hist[on_road], x_fut[on_road], y_fut[on_road]
+        surroundings = surroundings[on_road]
     lane = _observed_lane(x_hist, y_hist, road_index, flat.roads)
     intention, event_id, ttc = _label(gid, end_step, lane, events, flat, config)
     directions = np.array([event.direction for event in events] + [-1], dtype=np.int64)
@@ -443,6 +470,7 @@ def _assemble(
         track_index=flat.track[gid],
         end_frame=flat.first_frame[gid] + end_step,
         road_index=road_index,
+        surroundings=surroundings,
         roads=flat.roads,
         sources=flat.sources,
         meta=meta,
