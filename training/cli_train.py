@@ -59,6 +59,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="fit the spread head, per-step sigma_x / sigma_y of every mode (the default), or not; "
         "`trajpred spread` adds one to a model later",
     )
+    parser.add_argument(
+        "--surroundings",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the networks also see the surrounding vehicles, leader and follower in the lane and the lanes "
+        "beside at every step (the default), or with --no-surroundings the target's own motion only (the paper)",
+    )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
 
@@ -80,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["velocity_skip"] = args.velocity_skip
     if args.spread is not None:
         overrides["spread"] = args.spread
+    if args.surroundings is not None:
+        overrides["surroundings"] = args.surroundings
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(
