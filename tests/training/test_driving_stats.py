@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -364,6 +365,43 @@ def test_format_comparison_has_a_column_per_set_and_their_ratio():
     assert changes.split()[-1] == "-"  # 0 / 0
 
 
+def test_table_labels_follow_the_config():
+    config = StatsConfig(
+        moving_speed_mps=0.3,
+        heading_thresholds_deg=(10.0,),
+        crab_ratio=0.25,
+        crab_min_speed_mps=1.5,
+        standing_speed_mps=3.0,
+        standing_lateral_mps=0.15,
+        accel_lags_s=(2.0,),
+        interaction_range_m=80.0,
+        follow_min_speed_mps=4.0,
+        gap_sample_s=2.0,
+    )
+    t = np.arange(100) * DT_S
+    moving = Track(1, 100, centre(1) + 0.5 * t, 2.0 * t, np.zeros(100, dtype=np.int64))  # heading 14 deg
+    s = driving_stats([Recording("hand-made", WIDE, [moving])], config).summary
+    rows = format_comparison({"a": s}, config).splitlines()[1:]
+    labels = {re.split(r"\s{2,}", line.strip())[0]: line for line in rows}
+    for label in (
+        "steps |v_x| > 0.3 m/s (share)",
+        "share > 10 deg",
+        "crab |v_x| > 0.25 v_y (v_y > 1.5)",
+        "standing v_y < 3 m/s (share)",
+        "of them |v_x| > 0.15 m/s",
+        "|a_y| p50 (m/s2), v_y >= 3 m/s",
+        "a_y persistence, 2 s",
+        "v_y > 4 m/s: leader <= 80 m (share)",
+        "no lead <= 80 m (share)",
+        "keepers, adjacent lanes every 2 s: lead in view",
+    ):
+        assert label in labels, label
+    assert labels["share > 10 deg"].split()[-1] == "100.00%"  # the row reads the key the config made
+    text = format_comparison({"a": s}, config)
+    for stale in ("0.2 m/s", "15 deg", "30 deg", "0.3 v_y", "v_y < 2 m/s", "1 s", "100 m"):
+        assert stale not in text, stale
+
+
 def i80_recording(with_change: bool) -> Recording:
     t = np.arange(300) * DT_S
     markings = I80.markings_array()
@@ -393,7 +431,11 @@ def test_compare_cli_writes_json_and_plot(tmp_path, capsys):
     assert document["ratio_of"] == "sim/real"
     assert document["ratios"]["counts.vehicles"] == pytest.approx(2.0)
     assert document["config"]["smooth_steps"] == 5
-    assert (out / "driving_stats.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert document["config"]["interaction_range_m"] == 100.0
+    assert document["sets"]["sim"]["lane_change_gaps"]["changes"] == 1
+    assert "following.gap.p50_m" in document["ratios"]
+    for png in ("driving_stats.png", "interactions.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob(".*.tmp"))  # nothing left of the atomic writes
 
 

@@ -7,6 +7,8 @@ file, then os.replace):
   driving_stats.png    the distributions of both sets: lane-change duration, peak lateral speed,
                        heading while moving laterally, offset from the lane centre while keeping,
                        lateral jitter per track, forward speed
+  interactions.png     gap, time headway and speed difference to the leader; lead and lag gaps
+                       at lane changes and beside lane keepers
   driving_stats.json   {"sets": {name: summary}, "ratios": {row: data / against}, "config": ...},
                        written last: its presence means the directory is complete
 """
@@ -18,9 +20,13 @@ import json
 import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from training.data.files import write_atomic
 from training.data.sources import add_data_option
+
+if TYPE_CHECKING:  # driving_stats imports numpy and the readers: configure() stays cheap
+    from training.data.driving_stats import StatsConfig
 
 DEFAULT_NAMES = ("data", "against")
 
@@ -49,42 +55,65 @@ def _names(args: argparse.Namespace) -> list[str]:
     return names
 
 
-def plot_distributions(distributions: Mapping[str, Mapping], path: Path) -> None:
-    """One PNG, six panels: each set's empirical distribution of six statistics (CDFs; speed as
-    a histogram). distributions: {set name: DrivingStats.distributions}."""
+def _cdf_panel(ax, curves: Mapping[str, object], title: str, xlabel: str, scale: str) -> None:
+    """One panel of empirical CDFs, a curve per {label: samples}."""
+    import numpy as np
+
+    for label, samples in curves.items():
+        values = np.sort(np.asarray(samples, dtype=np.float64))
+        if scale == "log":
+            values = values[values > 0]
+        if values.size == 0:
+            continue
+        # At most about a thousand points per curve: the quantiles, not every sample.
+        q = np.linspace(0.0, 1.0, min(values.size, 1001))
+        ax.plot(np.quantile(values, q), q, label=f"{label} ({values.size:,})")
+    ax.set_xscale(scale)
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("cumulative share")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small", loc="lower right")
+
+
+def _save(fig, path: Path) -> None:
     import io
 
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    plt.close(fig)  # pyplot keeps every figure alive otherwise
+    write_atomic(path, buffer.getvalue())
+
+
+def plot_distributions(distributions: Mapping[str, Mapping], path: Path, config: StatsConfig | None = None) -> None:
+    """One PNG, six panels: each set's empirical distribution of six statistics (CDFs; speed as
+    a histogram). distributions: {set name: DrivingStats.distributions}; config: the thresholds
+    they were computed with, for the titles."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only, no display; before pyplot loads
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from app.core.contract import DT_S
+    from training.data.driving_stats import StatsConfig
+
+    c = config or StatsConfig()
+    window_s = c.jitter_window_steps * DT_S
     panels = (
         ("lane_change_duration_s", "lane-change lateral-motion duration", "duration (s)", "linear"),
         ("peak_lateral_speed_mps", "peak lateral speed of a lane change", "speed (m/s)", "linear"),
-        ("heading_moving_deg", "heading while |v_x| > 0.2 m/s", "heading (deg)", "log"),
+        ("heading_moving_deg", f"heading while |v_x| > {c.moving_speed_mps:g} m/s", "heading (deg)", "log"),
         ("keep_offset_m", "offset from the lane centre, keeping", "|x - centre| (m)", "linear"),
-        ("jitter_m", "lateral jitter per track, keeping", "RMS around 2.5 s average (m)", "linear"),
+        ("jitter_m", "lateral jitter per track, keeping", f"RMS around {window_s:g} s average (m)", "linear"),
     )
     fig, axes = plt.subplots(2, 3, figsize=(14, 8))
     for ax, (key, title, xlabel, scale) in zip(axes.flat, panels, strict=False):
-        for name, dist in distributions.items():
-            values = np.sort(np.asarray(dist[key], dtype=np.float64))
-            if scale == "log":
-                values = values[values > 0]
-            if values.size == 0:
-                continue
-            # At most about a thousand points per curve: the quantiles, not every sample.
-            q = np.linspace(0.0, 1.0, min(values.size, 1001))
-            ax.plot(np.quantile(values, q), q, label=f"{name} ({values.size:,})")
-        ax.set_xscale(scale)
-        ax.set_title(title)
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("cumulative share")
-        ax.set_ylim(0, 1)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize="small", loc="lower right")
+        _cdf_panel(ax, {name: dist[key] for name, dist in distributions.items()}, title, xlabel, scale)
     ax = axes.flat[5]
     speeds = {name: np.asarray(d["speed_mps"], dtype=np.float64) for name, d in distributions.items()}
     top = max((float(v.max()) for v in speeds.values() if v.size), default=1.0)
@@ -97,11 +126,40 @@ def plot_distributions(distributions: Mapping[str, Mapping], path: Path) -> None
     ax.set_ylabel("density")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120)
-    plt.close(fig)  # pyplot keeps every figure alive otherwise
-    write_atomic(path, buffer.getvalue())
+    _save(fig, path)
+
+
+def plot_interactions(distributions: Mapping[str, Mapping], path: Path, config: StatsConfig | None = None) -> None:
+    """One PNG, five panels of CDFs: gap, time headway and speed difference to the leader, and the
+    lead and lag gaps at lane changes against those beside lane keepers (driving_stats items 11-13)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from training.data.driving_stats import StatsConfig
+
+    c = config or StatsConfig()
+    following = f"v_y > {c.follow_min_speed_mps:g} m/s, leader within {c.interaction_range_m:g} m"
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8))
+    for ax, (key, title, xlabel) in zip(
+        axes.flat,
+        (
+            ("gap_to_leader_m", f"gap to the leader ({following})", "bumper to bumper (m)"),
+            ("time_headway_s", "time headway to the leader", "front to front / v_y (s)"),
+            ("speed_diff_mps", "speed difference to the leader", "v_y leader - own (m/s)"),
+        ),
+        strict=False,
+    ):
+        _cdf_panel(ax, {name: dist[key] for name, dist in distributions.items()}, title, xlabel, "linear")
+    for ax, side in zip(axes.flat[3:5], ("lead", "lag"), strict=True):
+        curves = {}
+        for name, dist in distributions.items():
+            curves[f"{name} change"] = dist[f"change_{side}_gap_m"]
+            curves[f"{name} keep"] = dist[f"keep_{side}_gap_m"]
+        _cdf_panel(ax, curves, f"{side} gap in the target / adjacent lane", "bumper to bumper (m)", "linear")
+    axes.flat[5].axis("off")
+    _save(fig, path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -123,20 +181,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"trajpred compare: {exc}", file=sys.stderr)
         return 2
     summaries = {name: s.summary for name, s in results.items()}
-    print(format_comparison(summaries))
+    print(format_comparison(summaries, config))
     if args.out is None:
         return 0
     out: Path = args.out
     document = {
         "sets": summaries,
-        "ratios": ratios(*summaries.values()) if len(summaries) == 2 else None,
+        "ratios": ratios(*summaries.values(), config) if len(summaries) == 2 else None,
         "ratio_of": f"{names[0]}/{names[1]}" if len(names) == 2 else None,
         "config": config_dict(config),
-        "plots": ["driving_stats.png"],
+        "plots": ["driving_stats.png", "interactions.png"],
     }
     try:
         out.mkdir(parents=True, exist_ok=True)
-        plot_distributions({name: s.distributions for name, s in results.items()}, out / "driving_stats.png")
+        distributions = {name: s.distributions for name, s in results.items()}
+        plot_distributions(distributions, out / "driving_stats.png", config)
+        plot_interactions(distributions, out / "interactions.png", config)
         write_atomic(out / "driving_stats.json", (json.dumps(document, indent=2) + "\n").encode("utf-8"))
     except OSError as exc:  # an --out that cannot be written
         print(f"trajpred compare: {exc}", file=sys.stderr)

@@ -81,10 +81,31 @@ track's (T - 1) * 0.1 s), vehicle-km (sum of each track's y[-1] - y[0]).
     later on the same track (both steps not standing). Drivers who hold an acceleration for
     seconds make constant acceleration a good predictor; a correlation near 0 makes it a bad one.
 
+Interactions (training/data/interaction_stats.py defines leaders, bumper-to-bumper gaps, the range
+and the view; every gap is between bumpers, whichever point of the vehicle the reader's y is):
+
+11. Following: over the steps with v_y > follow_min_speed_mps = 5 m/s whose range ahead is in
+    view, the share with a leader (the nearest vehicle ahead in the same lane at the same frame)
+    within interaction_range_m = 100 m, and over those: the gap to the leader (m), the time
+    headway (s, front of the leader - front of the follower, over the follower's v_y), the time gap
+    (s, the gap over the follower's v_y: what a car-following model's tau sets) and the speed
+    difference v_y(leader) - v_y(follower) (m/s, positive when the leader pulls away); p10 / p50 /
+    p90 over steps.
+12. Gaps a lane change goes into: at each change's crossing step (item 1), the lead gap and the lag
+    gap (m) in its target lane (the lane it crosses into), over the changes whose range on that
+    side is in view: the share with no vehicle within 100 m, and p10 / p50 / p90 of the gaps of
+    the others. Every change counts, whatever its speed.
+13. The same gaps beside lane keepers, the comparison for item 12: keeping steps (item 8) on frames
+    that are multiples of gap_sample_s = 1 s (once a second per vehicle), each in both adjacent
+    lanes where the road has them.
+
 Speed: everything is computed on one flat array of all steps (moving averages by cumulative
 sums, runs by comparing neighbours); only the lane-change detector and the per-event runs loop in
-Python. Measured here (2-core Xeon): 1.5 s for the five shared highD recordings (10.7k tracks,
-1.7M steps at 10 Hz), 4.5 s for the 45 min SUMO twin (5.6k tracks, 5.0M steps).
+Python; the neighbours of items 11-13 come from one sort of all steps and np.searchsorted.
+Measured here (2-core Xeon): 1.5 s for the five shared highD recordings (10.7k tracks, 1.7M steps
+at 10 Hz), 4.5 s for the 45 min SUMO twin (5.6k tracks, 5.0M steps), before items 11-13. With them,
+on the same cores shared with a training run: 3.6 s for the five highD recordings, of which 0.5 s
+for the points, their sort and the leaders; 0.9 s for the 60 min motorway twin (0.7M steps).
 """
 
 from __future__ import annotations
@@ -96,6 +117,7 @@ import numpy as np
 
 from app.core import road
 from app.core.contract import DT_S, RIGHT
+from training.data.interaction_stats import LaneIndex, beside_keepers, build_points, following, side_gaps
 from training.data.labels import (
     LabelConfig,
     find_lane_changes,
@@ -126,6 +148,9 @@ class StatsConfig:
     jitter_window_steps: int = 25  # centred moving average the jitter is measured around (2.5 s)
     jitter_min_steps: int = 50  # keeping steps a track needs to get a jitter value (5 s)
     accel_lags_s: tuple[float, ...] = (1.0, 3.0)  # lags of the acceleration's persistence
+    interaction_range_m: float = 100.0  # a leader, lead or lag vehicle counts within this gap
+    follow_min_speed_mps: float = 5.0  # v_y above which a step is following (item 11)
+    gap_sample_s: float = 1.0  # lane keepers' adjacent gaps sampled this often per vehicle (item 13)
     labels: LabelConfig = field(default_factory=LabelConfig)
 
     def __post_init__(self) -> None:
@@ -133,6 +158,10 @@ class StatsConfig:
             value = getattr(self, name)
             if value < 1 or value % 2 == 0:
                 raise ValueError(f"{name} must be a positive odd number, got {value}")
+        if self.interaction_range_m <= 0:
+            raise ValueError(f"interaction_range_m must be > 0, got {self.interaction_range_m}")
+        if _steps(self.gap_sample_s) < 1:
+            raise ValueError(f"gap_sample_s must be at least one step ({DT_S} s), got {self.gap_sample_s}")
 
 
 def _steps(seconds: float) -> int:
@@ -459,6 +488,18 @@ def lateral_jitter(steps: Steps, keeping: np.ndarray, config: StatsConfig) -> tu
     return per_track, pooled
 
 
+def _gap_summary(lead: np.ndarray, lag: np.ndarray) -> dict:
+    """Items 12-13 for lead and lag gaps (K,) m as interaction_stats.side_gaps gives them (+inf: no
+    vehicle within range, NaN: not in view)."""
+    out: dict = {}
+    for side, gaps in (("lead", lead), ("lag", lag)):
+        seen = gaps[~np.isnan(gaps)]
+        out[f"{side}_in_view"] = int(seen.size)
+        out[f"share_no_{side}"] = _share(np.sum(np.isinf(seen)), seen.size)
+        out[side] = _percentiles(seen[np.isfinite(seen)], (10, 50, 90), "m")
+    return out
+
+
 @dataclass
 class DrivingStats:
     """summary: JSON-ready numbers (module docstring); distributions: the samples behind them
@@ -468,15 +509,18 @@ class DrivingStats:
     distributions: dict[str, np.ndarray]
 
 
-def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = None) -> DrivingStats:
-    """All statistics of the module docstring for one set of recordings."""
+def driving_stats(
+    recordings: Sequence[Recording], config: StatsConfig | None = None, references: Sequence[str] | None = None
+) -> DrivingStats:
+    """All statistics of the module docstring for one set of recordings. references: the point of
+    the vehicle each recording's y is, "front" or "centre" (interaction_stats.build_points)."""
     config = config or StatsConfig()
     recordings = list(recordings)
     steps = build_steps(recordings, config)
     n = len(steps)
 
     # 1. Lane changes, as flat crossing indices.
-    crossing, direction = [], []
+    crossing, direction, to_lane = [], [], []
     for k, (r, t) in enumerate(steps.tracks):
         markings = recordings[r].road.markings_array()
         for e in find_lane_changes(
@@ -484,8 +528,10 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
         ):
             crossing.append(int(steps.offsets[k]) + e.crossing_index)
             direction.append(1 if e.direction == RIGHT else -1)
+            to_lane.append(e.to_lane)
     crossing = np.asarray(crossing, dtype=np.int64)
     direction = np.asarray(direction, dtype=np.int64)
+    to_lane = np.asarray(to_lane, dtype=np.int64)
 
     pieces = [(recordings[r].tracks[t], r) for r, t in steps.tracks]
     vehicles = len({(r, int(tr.vehicle_id)) for tr, r in pieces})
@@ -524,6 +570,15 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
         **_percentiles(np.abs(steps.ay[rolling]), (50, 90), "mps2"),
         **{f"persistence_{lag:g}s": acceleration_persistence(steps, rolling, lag) for lag in config.accel_lags_s},
     }
+
+    # 11-13. Interactions.
+    points = build_points(recordings, steps.tracks, steps.lane, steps.vy, references)
+    index = LaneIndex(points)
+    reach = config.interaction_range_m
+    follow = following(index, reach, config.follow_min_speed_mps)
+    change_lead, change_lag = side_gaps(index, crossing, to_lane, reach)
+    beside, beside_lane = beside_keepers(points, keeping, steps.lane_count, _steps(config.gap_sample_s))
+    keep_lead, keep_lag = side_gaps(index, beside, beside_lane, reach)
 
     summary = {
         "counts": {
@@ -584,6 +639,17 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
             "mean_mps": float(steps.vy.mean()) if n else None,
         },
         "longitudinal_accel": summary_accel,
+        "following": {
+            "moving_steps": follow.moving_in_view,
+            "with_leader": int(follow.follower.size),
+            "share_with_leader": _share(follow.follower.size, follow.moving_in_view),
+            "gap": _percentiles(follow.gap_m, (10, 50, 90), "m"),
+            "headway": _percentiles(follow.headway_s, (10, 50, 90), "s"),
+            "time_gap": _percentiles(follow.time_gap_s, (10, 50, 90), "s"),
+            "speed_diff": _percentiles(follow.speed_diff_mps, (10, 50, 90), "mps"),
+        },
+        "lane_change_gaps": {"changes": n_changes, **_gap_summary(change_lead, change_lag)},
+        "keep_gaps": {"samples": int(beside.size), **_gap_summary(keep_lead, keep_lag)},
     }
     distributions = {
         "lane_change_duration_s": motion.duration_s[measured],
@@ -593,6 +659,13 @@ def driving_stats(recordings: Sequence[Recording], config: StatsConfig | None = 
         "keep_offset_m": offset,
         "jitter_m": jitter,
         "speed_mps": steps.vy.copy(),
+        "gap_to_leader_m": follow.gap_m,
+        "time_headway_s": follow.headway_s,
+        "speed_diff_mps": follow.speed_diff_mps,
+        "change_lead_gap_m": change_lead[np.isfinite(change_lead)],
+        "change_lag_gap_m": change_lag[np.isfinite(change_lag)],
+        "keep_lead_gap_m": keep_lead[np.isfinite(keep_lead)],
+        "keep_lag_gap_m": keep_lag[np.isfinite(keep_lag)],
     }
     return DrivingStats(summary=summary, distributions=distributions)
 
@@ -605,53 +678,91 @@ def config_dict(config: StatsConfig) -> dict:
 # ----------------------------------------------------------------------------------------------
 # The table
 
-ROWS: tuple[tuple[str, tuple[str, ...], str], ...] = (
-    ("vehicles", ("counts", "vehicles"), "{:,.0f}"),
-    ("tracks", ("counts", "tracks"), "{:,.0f}"),
-    ("steps (10 Hz)", ("counts", "steps"), "{:,.0f}"),
-    ("vehicle-hours", ("counts", "vehicle_hours"), "{:,.1f}"),
-    ("vehicle-km", ("counts", "vehicle_km"), "{:,.0f}"),
-    ("lane changes", ("lane_changes", "total"), "{:,.0f}"),
-    ("  per vehicle", ("lane_changes", "per_vehicle"), "{:.3f}"),
-    ("  per vehicle-km", ("lane_changes", "per_vehicle_km"), "{:.3f}"),
-    ("change motion measured", ("lane_change_motion", "measured"), "{:,.0f}"),
-    ("  duration p10 (s)", ("lane_change_motion", "duration", "p10_s"), "{:.2f}"),
-    ("  duration p50 (s)", ("lane_change_motion", "duration", "p50_s"), "{:.2f}"),
-    ("  duration p90 (s)", ("lane_change_motion", "duration", "p90_s"), "{:.2f}"),
-    ("  peak v_x p10 (m/s)", ("lane_change_motion", "peak_lateral_speed", "p10_mps"), "{:.2f}"),
-    ("  peak v_x p50 (m/s)", ("lane_change_motion", "peak_lateral_speed", "p50_mps"), "{:.2f}"),
-    ("  peak v_x p90 (m/s)", ("lane_change_motion", "peak_lateral_speed", "p90_mps"), "{:.2f}"),
-    ("  peak |a_x| p10 (m/s2)", ("lane_change_motion", "peak_lateral_accel", "p10_mps2"), "{:.2f}"),
-    ("  peak |a_x| p50 (m/s2)", ("lane_change_motion", "peak_lateral_accel", "p50_mps2"), "{:.2f}"),
-    ("  peak |a_x| p90 (m/s2)", ("lane_change_motion", "peak_lateral_accel", "p90_mps2"), "{:.2f}"),
-    ("steps |v_x| > 0.2 m/s (share)", ("heading_moving_laterally", "share_of_steps"), "{:.2%}"),
-    ("  heading p50 (deg)", ("heading_moving_laterally", "p50_deg"), "{:.2f}"),
-    ("  heading p90 (deg)", ("heading_moving_laterally", "p90_deg"), "{:.2f}"),
-    ("  heading p99 (deg)", ("heading_moving_laterally", "p99_deg"), "{:.2f}"),
-    ("  share > 15 deg", ("heading_moving_laterally", "share_above_15deg"), "{:.2%}"),
-    ("  share > 30 deg", ("heading_moving_laterally", "share_above_30deg"), "{:.2%}"),
-    ("crab |v_x| > 0.3 v_y (v_y > 1)", ("crab", "share"), "{:.3%}"),
-    ("standing v_y < 2 m/s (share)", ("standing", "share_of_steps"), "{:.2%}"),
-    ("  of them |v_x| > 0.2 m/s", ("standing", "share_sliding"), "{:.2%}"),
-    ("  mean |v_x| (m/s)", ("standing", "mean_abs_vx_mps"), "{:.3f}"),
-    ("abandoned manoeuvres", ("abandoned", "abandoned"), "{:,.0f}"),
-    ("  per vehicle-km", ("abandoned", "per_vehicle_km"), "{:.3f}"),
-    ("  share of abandoned + changes", ("abandoned", "share"), "{:.2%}"),
-    ("jitter per track p10 (m)", ("jitter", "p10_m"), "{:.3f}"),
-    ("jitter per track p50 (m)", ("jitter", "p50_m"), "{:.3f}"),
-    ("jitter per track p90 (m)", ("jitter", "p90_m"), "{:.3f}"),
-    ("offset from centre p50 (m)", ("keep_offset", "p50_m"), "{:.3f}"),
-    ("offset from centre p90 (m)", ("keep_offset", "p90_m"), "{:.3f}"),
-    ("speed p10 (m/s)", ("speed", "p10_mps"), "{:.2f}"),
-    ("speed p50 (m/s)", ("speed", "p50_mps"), "{:.2f}"),
-    ("speed p90 (m/s)", ("speed", "p90_mps"), "{:.2f}"),
-    ("speed mean (m/s)", ("speed", "mean_mps"), "{:.2f}"),
-    ("|a_y| p50 (m/s2), not standing", ("longitudinal_accel", "p50_mps2"), "{:.3f}"),
-    ("|a_y| p90 (m/s2)", ("longitudinal_accel", "p90_mps2"), "{:.3f}"),
-    ("a_y persistence, 1 s", ("longitudinal_accel", "persistence_1s"), "{:.2f}"),
-    ("a_y persistence, 3 s", ("longitudinal_accel", "persistence_3s"), "{:.2f}"),
-)
-"""The printed table: label, path into a summary, format."""
+Row = tuple[str, tuple[str, ...], str]
+"""One row of the printed table: label, path into a summary, format."""
+
+
+def _percentile_rows(label: str, path: tuple[str, ...], qs: Iterable[int], unit: str, label_unit: str, fmt: str):
+    return [(f"{label} p{q} ({label_unit})", (*path, f"p{q}_{unit}"), fmt) for q in qs]
+
+
+def table_rows(config: StatsConfig | None = None) -> tuple[Row, ...]:
+    """The printed table, every threshold in a label printed from the config the statistics used."""
+    c = config or StatsConfig()
+    reach = f"{c.interaction_range_m:g} m"
+    rows: list[Row] = [
+        ("vehicles", ("counts", "vehicles"), "{:,.0f}"),
+        ("tracks", ("counts", "tracks"), "{:,.0f}"),
+        ("steps (10 Hz)", ("counts", "steps"), "{:,.0f}"),
+        ("vehicle-hours", ("counts", "vehicle_hours"), "{:,.1f}"),
+        ("vehicle-km", ("counts", "vehicle_km"), "{:,.0f}"),
+        ("lane changes", ("lane_changes", "total"), "{:,.0f}"),
+        ("  per vehicle", ("lane_changes", "per_vehicle"), "{:.3f}"),
+        ("  per vehicle-km", ("lane_changes", "per_vehicle_km"), "{:.3f}"),
+        ("change motion measured", ("lane_change_motion", "measured"), "{:,.0f}"),
+        *_percentile_rows("  duration", ("lane_change_motion", "duration"), (10, 50, 90), "s", "s", "{:.2f}"),
+        *_percentile_rows(
+            "  peak v_x", ("lane_change_motion", "peak_lateral_speed"), (10, 50, 90), "mps", "m/s", "{:.2f}"
+        ),
+        *_percentile_rows(
+            "  peak |a_x|", ("lane_change_motion", "peak_lateral_accel"), (10, 50, 90), "mps2", "m/s2", "{:.2f}"
+        ),
+        (
+            f"steps |v_x| > {c.moving_speed_mps:g} m/s (share)",
+            ("heading_moving_laterally", "share_of_steps"),
+            "{:.2%}",
+        ),
+        *_percentile_rows("  heading", ("heading_moving_laterally",), (50, 90, 99), "deg", "deg", "{:.2f}"),
+        *(
+            (f"  share > {limit:g} deg", ("heading_moving_laterally", f"share_above_{limit:g}deg"), "{:.2%}")
+            for limit in c.heading_thresholds_deg
+        ),
+        (
+            f"crab |v_x| > {c.crab_ratio:g} v_y (v_y > {c.crab_min_speed_mps:g})",
+            ("crab", "share"),
+            "{:.3%}",
+        ),
+        (f"standing v_y < {c.standing_speed_mps:g} m/s (share)", ("standing", "share_of_steps"), "{:.2%}"),
+        (f"  of them |v_x| > {c.standing_lateral_mps:g} m/s", ("standing", "share_sliding"), "{:.2%}"),
+        ("  mean |v_x| (m/s)", ("standing", "mean_abs_vx_mps"), "{:.3f}"),
+        ("abandoned manoeuvres", ("abandoned", "abandoned"), "{:,.0f}"),
+        ("  per vehicle-km", ("abandoned", "per_vehicle_km"), "{:.3f}"),
+        ("  share of abandoned + changes", ("abandoned", "share"), "{:.2%}"),
+        *_percentile_rows("jitter per track", ("jitter",), (10, 50, 90), "m", "m", "{:.3f}"),
+        *_percentile_rows("offset from centre", ("keep_offset",), (50, 90), "m", "m", "{:.3f}"),
+        *_percentile_rows("speed", ("speed",), (10, 50, 90), "mps", "m/s", "{:.2f}"),
+        ("speed mean (m/s)", ("speed", "mean_mps"), "{:.2f}"),
+        (
+            f"|a_y| p50 (m/s2), v_y >= {c.standing_speed_mps:g} m/s",
+            ("longitudinal_accel", "p50_mps2"),
+            "{:.3f}",
+        ),
+        ("|a_y| p90 (m/s2)", ("longitudinal_accel", "p90_mps2"), "{:.3f}"),
+        *(
+            (f"a_y persistence, {lag:g} s", ("longitudinal_accel", f"persistence_{lag:g}s"), "{:.2f}")
+            for lag in c.accel_lags_s
+        ),
+        (
+            f"v_y > {c.follow_min_speed_mps:g} m/s: leader <= {reach} (share)",
+            ("following", "share_with_leader"),
+            "{:.2%}",
+        ),
+        *_percentile_rows("  gap to leader", ("following", "gap"), (10, 50, 90), "m", "m", "{:.1f}"),
+        *_percentile_rows("  time headway", ("following", "headway"), (10, 50, 90), "s", "s", "{:.2f}"),
+        *_percentile_rows("  time gap", ("following", "time_gap"), (10, 50, 90), "s", "s", "{:.2f}"),
+        *_percentile_rows("  v_y leader - own", ("following", "speed_diff"), (10, 50, 90), "mps", "m/s", "{:.2f}"),
+    ]
+    for title, key in (
+        ("lane changes, target lane", "lane_change_gaps"),
+        (f"keepers, adjacent lanes every {c.gap_sample_s:g} s", "keep_gaps"),
+    ):
+        rows.append((f"{title}: lead in view", (key, "lead_in_view"), "{:,.0f}"))
+        rows.append((f"  no lead <= {reach} (share)", (key, "share_no_lead"), "{:.2%}"))
+        rows.extend(_percentile_rows("  lead gap", (key, "lead"), (10, 50, 90), "m", "m", "{:.1f}"))
+        rows.append(("  lag in view", (key, "lag_in_view"), "{:,.0f}"))
+        rows.append((f"  no lag <= {reach} (share)", (key, "share_no_lag"), "{:.2%}"))
+        rows.extend(_percentile_rows("  lag gap", (key, "lag"), (10, 50, 90), "m", "m", "{:.1f}"))
+    return tuple(rows)
 
 
 def _get(summary: Mapping, path: tuple[str, ...]):
@@ -663,23 +774,25 @@ def _get(summary: Mapping, path: tuple[str, ...]):
     return value
 
 
-def ratios(summary: Mapping, against: Mapping) -> dict[str, float | None]:
+def ratios(summary: Mapping, against: Mapping, config: StatsConfig | None = None) -> dict[str, float | None]:
     """summary / against for every row of the table, keyed by the row's dotted path."""
     out: dict[str, float | None] = {}
-    for _, path, _ in ROWS:
+    for _, path, _ in table_rows(config):
         a, b = _get(summary, path), _get(against, path)
         out[".".join(path)] = float(a) / float(b) if a is not None and b else None
     return out
 
 
-def format_comparison(summaries: Mapping[str, Mapping]) -> str:
-    """The table: one column per set, side by side, and the ratio first / second for two sets."""
+def format_comparison(summaries: Mapping[str, Mapping], config: StatsConfig | None = None) -> str:
+    """The table: one column per set, side by side, and the ratio first / second for two sets.
+    config: the one the summaries were computed with (default StatsConfig()), for the labels."""
+    rows = table_rows(config)
     names = list(summaries)
     columns = [*names, f"{names[0]}/{names[1]}"] if len(names) == 2 else names
     width = max(12, *(len(c) + 2 for c in columns))
-    label_width = max(len(label) for label, _, _ in ROWS) + 2
+    label_width = max(len(label) for label, _, _ in rows) + 2
     lines = [" " * label_width + "".join(f"{c:>{width}}" for c in columns)]
-    for label, path, fmt in ROWS:
+    for label, path, fmt in rows:
         values = [_get(summaries[name], path) for name in names]
         cells = ["-" if v is None else fmt.format(v) for v in values]
         if len(names) == 2:
