@@ -1,8 +1,10 @@
 """`trajpred serve`: the prediction service on uvicorn.
 
-Every option mirrors a field of app.settings.Settings (and so an environment variable
-TRAJPRED_<NAME>); an option given on the command line wins over the environment. `configure`
-stays cheap (argparse only) because the dispatcher builds every subcommand's parser at start-up.
+Every option is made from a field of app.settings.Settings (and so is an environment variable
+TRAJPRED_<NAME>): its name, type, description and default come from there, so a setting is described
+once. An option given on the command line wins over the environment. Making them imports
+pydantic-settings, which the dispatcher pays on every `trajpred` start since it builds every
+subcommand's parser; the service's own modules are imported only by `run`.
 
 With `processes` 1 this process is the server, as it always was. With more, it becomes their
 supervisor (app/processes.py): it binds the port, loads the code once and forks the server
@@ -15,36 +17,44 @@ import argparse
 import gc
 import logging
 import signal
+import types
+import typing
+from pathlib import Path
 from types import FrameType
 
-# (Settings field, argparse type, help). tests/service/test_config.py checks this mirrors Settings.
-OPTIONS: tuple[tuple[str, type, str], ...] = (
-    ("model_dir", str, "model directory to serve (default: newest version in the model store)"),
-    ("model_store", str, "model repository <name>/<version>/ (default: the repository's model_store/)"),
-    ("model_name", str, "model name in the store, if it holds several"),
-    ("model_version", str, "model version in the store (default: newest)"),
-    ("intra_op_threads", int, "ONNX Runtime intra-op threads per call (default 1)"),
-    ("inter_op_threads", int, "ONNX Runtime inter-op threads (default 1)"),
-    ("workers", int, "inference worker threads per server process (default 2)"),
-    ("processes", int, "server processes sharing the port (default: one per core this process may use; 1: no fork)"),
-    ("max_batch_tracks", int, "most tracks per inference call (default 16)"),
-    ("max_wait_ms", float, "longest a track waits for its batch to fill, ms (default 0: take what is queued)"),
-    ("queue_limit_tracks", int, "queued tracks beyond which requests get 503 (default 4096)"),
-    ("max_queue_wait_ms", float, "refuse new work while the queue holds over this much work, ms (default 250; 0: off)"),
-    ("inline_max_tracks", int, "a lone request of at most this many tracks runs on the event loop (default 4; 0: off)"),
-    ("retry_after_s", int, "Retry-After of 503 answers, s (default 1)"),
-    ("max_in_flight_requests", int, "POST /v1/predict requests in flight beyond which 503 comes unread (default 128)"),
-    ("max_tracks_per_request", int, "tracks per POST /v1/predict (default 1024)"),
-    ("max_body_bytes", int, "largest request body, bytes (default 4 MiB)"),
-    ("max_ws_message_bytes", int, "largest WebSocket message answered normally, bytes (default 1 MiB)"),
-    ("max_tracks_per_stream", int, "tracks one WebSocket connection may follow (default 1024)"),
-    ("stream_track_timeout_s", float, "drop a stream track unseen this long, frame time s (default 1)"),
-    ("host", str, "address to listen on (default 127.0.0.1)"),
-    ("port", int, "TCP port (default 8000)"),
-    ("log_level", str, "critical, error, warning, info (default) or debug"),
-    ("api_key", str, "require this key on /v1 and the stream (prefer the environment: argv is visible to ps)"),
-    ("cors_origins", str, "comma-separated origins allowed by CORS (default: none, CORS off)"),
+from pydantic import SecretStr
+
+from app.settings import Settings, default_text, env_name, meaning, option_name
+
+_OPTION_TYPES: dict[object, type] = {int: int, float: float, str: str, Path: str, SecretStr: str}
+"""The argparse type of a field's type: numbers are parsed here, the rest is given to Settings as
+text, which makes paths, secrets, lists and choices of it (and names the setting if it is bad)."""
+
+
+def _option_type(name: str) -> type:
+    """The argparse type of a setting; a type without a clear command-line form is an error."""
+    annotation = Settings.model_fields[name].annotation
+    kinds = [annotation]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        kinds = [kind for kind in typing.get_args(annotation) if kind is not type(None)]
+    if len(kinds) == 1:
+        (kind,) = kinds
+        if typing.get_origin(kind) in (typing.Literal, list):
+            return str  # a choice, or a comma-separated list: Settings reads the text
+        if kind in _OPTION_TYPES:
+            return _OPTION_TYPES[kind]
+    raise TypeError(f"Settings.{name}: no command-line option for a {annotation} (a flag, say, wants one of its own)")
+
+
+def _help(name: str) -> str:
+    # argparse formats help with %: a literal one is doubled.
+    return f"{meaning(name)} Default: {default_text(name)}. [env {env_name(name)}]".replace("%", "%%")
+
+
+OPTIONS: tuple[tuple[str, type, str], ...] = tuple(
+    (name, _option_type(name), _help(name)) for name in Settings.model_fields
 )
+"""(Settings field, argparse type, help) of each option, in the fields' order."""
 
 WS_HARD_LIMIT_FACTOR = 4
 """uvicorn closes a connection whose message exceeds its ws_max_size. Set it a few times above
@@ -66,13 +76,7 @@ def _raise_stopped(signum: int, frame: FrameType | None) -> None:
 def configure(parser: argparse.ArgumentParser) -> None:
     """Adds one option per setting; unset options fall back to TRAJPRED_* and the defaults."""
     for name, kind, help_text in OPTIONS:
-        parser.add_argument(
-            "--" + name.replace("_", "-"),
-            dest=name,
-            type=kind,
-            default=None,
-            help=f"{help_text} [env TRAJPRED_{name.upper()}]",
-        )
+        parser.add_argument(option_name(name), dest=name, type=kind, default=None, help=help_text)
 
 
 def _problems(exc) -> str:
@@ -80,7 +84,7 @@ def _problems(exc) -> str:
     problems = []
     for error in exc.errors():
         name = ".".join(str(part) for part in error["loc"])
-        where = f"{name} (--{name.replace('_', '-')} or TRAJPRED_{name.upper()}): " if name else ""
+        where = f"{name} ({option_name(name)} or {env_name(name)}): " if name else ""
         problems.append(f"{where}{error['msg']}, got {error['input']!r}" if name else error["msg"])
     return "; ".join(problems)
 
@@ -88,8 +92,6 @@ def _problems(exc) -> str:
 def run(args: argparse.Namespace) -> int:
     """Starts the service and blocks until it is stopped (SIGINT / SIGTERM); returns the exit code."""
     from pydantic import ValidationError
-
-    from app.settings import Settings
 
     given = {name: getattr(args, name) for name, _, _ in OPTIONS if getattr(args, name, None) is not None}
     try:
@@ -143,16 +145,18 @@ def serve(settings, group=None, sock=None) -> int:
         # it for debugging. Requests are counted on /metrics either way.
         access_log=settings.log_level == "debug",
         ws_max_size=WS_HARD_LIMIT_FACTOR * settings.max_ws_message_bytes,
-        # permessage-deflate off: compressing one 200-track answer (zlib level 6) took 83 ms of the
-        # event loop, nearly a whole 10 Hz frame; the answers are meant for a nearby host.
+        # permessage-deflate off: compressing a large answer on the event loop takes a good part of
+        # a 10 Hz frame (docs/PERFORMANCE.md, "The numbers behind the defaults"), and the answers are
+        # meant for a nearby host.
         ws_per_message_deflate=False,
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
     )
     server = uvicorn.Server(config)
     # The objects made so far (modules, the app) live as long as the process. Frozen, the
-    # collector no longer walks them: full collections under load took 22-39 ms here, holding
-    # the GIL and so every request and stream, and 0.9-2.0 ms frozen (32 clients, GC callback).
+    # collector no longer walks them: a full collection holds the GIL, and so every request and
+    # stream, for as long as it walks, which freezing cuts by an order of magnitude
+    # (docs/PERFORMANCE.md, "Kept").
     gc.collect()
     gc.freeze()
     # uvicorn shuts down gracefully on SIGTERM / SIGINT, then re-raises the signal under the handler

@@ -1,6 +1,7 @@
 """The local web server of a replay: the page's files, its WebSocket and /stats.
 
-    GET /            replay/static/index.html (plain HTML, CSS and JS: no build step, no CDN)
+    GET /            replay/static/index.html (plain HTML, CSS and JS: no build step, no CDN),
+                     its speed menu filled in from replay.player.SPEEDS
     GET /static/...  the page's other files
     GET /stats       what the replay measured (replay/stats.py) and the score, as JSON
     WS  /ws          to the page: a "hello" (and the latest frame, for a page that joins late),
@@ -14,18 +15,21 @@ PAGE_QUEUE_FRAMES (the others are counted as dropped), so a slow tab cannot make
 from __future__ import annotations
 
 import asyncio
+import html
 import json
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
 from starlette.applications import Starlette
-from starlette.responses import FileResponse, JSONResponse
+from starlette.responses import HTMLResponse, JSONResponse
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from replay.player import SPEEDS
 from replay.stats import ReplayStats
 
 logger = logging.getLogger("trajpred.replay")
@@ -34,6 +38,31 @@ STATIC_DIR = Path(__file__).with_name("static")
 
 PAGE_QUEUE_FRAMES = 3
 """Frames kept for a page that is behind; older ones are dropped."""
+
+SPEED_OPTIONS_MARK = "<!-- speed options: replay/page.py writes them here from replay.player.SPEEDS -->"
+"""Where index.html's speed menu gets its options."""
+
+_FRACTIONS = {0.25: "¼", 0.5: "½"}
+
+
+def speed_option(speed: float) -> str:
+    """One <option> of the speed menu. Its value is what replay.js reads and sets: the speed as
+    JavaScript's String() writes the number, or "max" for as fast as the service answers (inf)."""
+    if math.isinf(speed):
+        value, label = "max", "max"
+    else:
+        value, label = f"{speed:g}", f"{_FRACTIONS.get(speed, f'{speed:g}')}×"
+    selected = " selected" if speed == 1.0 else ""
+    return f'<option value="{html.escape(value)}"{selected}>{html.escape(label)}</option>'
+
+
+def index_page(speeds: tuple[float, ...] = SPEEDS) -> str:
+    """index.html with its speed menu: one option per speed the player offers."""
+    page = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+    if SPEED_OPTIONS_MARK not in page:
+        raise RuntimeError(f"{STATIC_DIR / 'index.html'} has lost its speed options mark")
+    options = "\n          ".join(speed_option(s) for s in speeds)  # indented as the mark is
+    return page.replace(SPEED_OPTIONS_MARK, options)
 
 
 class _Page:
@@ -111,9 +140,11 @@ class PageHub:
 def create_app(hub: PageHub, stats: Callable[[], dict]) -> Starlette:
     """The page server's routes over hub; stats() is what GET /stats answers."""
 
-    async def index(request) -> FileResponse:
+    page = index_page()
+
+    async def index(request) -> HTMLResponse:
         # no-store: a reloaded page must not run an older replay.js than the server's
-        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-store"})
+        return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     async def stats_route(request) -> JSONResponse:
         return JSONResponse(stats())

@@ -38,7 +38,8 @@ CATCH_UP_S = 0.5
 """Behind the schedule by more than this, s, the schedule restarts from now."""
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
-"""What the page offers; inf is "as fast as the service answers" (one frame in flight)."""
+"""The speeds the page's menu offers (replay/page.py writes them into it); inf is "as fast as the
+service answers" (one frame in flight). --speed and the page's controls take any speed > 0."""
 
 
 @dataclass

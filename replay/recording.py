@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.contract import DT_S, HISTORY_STEPS
+from training.data.readers import REFERENCES
 from training.data.tracks import Recording, Road, Track
 
 WIDTH_BY_CLASS_M = {1: 0.8, 2: 1.8, 3: 2.5}
@@ -36,14 +37,14 @@ class FramePositions:
 class Playback:
     """A Recording as a sequence of frames; `frame_at(i)` is the i-th frame sent.
 
-    reference: where a track's (x, y) sits on the vehicle's box, "front" for NGSIM files (their
-    Local_X / Local_Y are the front centre) or "centre" for highD (training/data/highd.py turns
-    the box corner into its centre); the page draws the box from it.
+    reference: where a track's (x, y) sits on the vehicle's box, as its reader declares it
+    (training/data/readers.py: "front" for NGSIM files, "centre" for highD); the page draws the box
+    from it.
     """
 
     def __init__(self, recording: Recording, reference: str, start_s: float = 0.0, duration_s: float | None = None):
-        if reference not in ("front", "centre"):
-            raise ValueError(f"reference must be 'front' or 'centre', got {reference!r}")
+        if reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
         self.name = recording.source
         self.road: Road = recording.road
         self.tracks: list[Track] = list(recording.tracks)
@@ -132,13 +133,9 @@ def open_playback(
     """The index-th recording the --data paths name (training.data.sources: a highD recording is
     two, one per direction), as a Playback; and the names of all of them, for the user to choose.
     """
-    from training.data.highd import is_highd
-    from training.data.sources import expand, read_recordings
+    from training.data.sources import read_with_readers
 
-    found: list[tuple[Recording, str]] = []
-    for path in expand(paths):
-        reference = "centre" if is_highd(path) else "front"
-        found.extend((recording, reference) for recording in read_recordings([path]))
+    found = [(recording, reader.reference) for recording, reader in read_with_readers(paths)]
     names = [recording.source for recording, _ in found]
     if not 0 <= index < len(found):
         raise ValueError(f"--recording {index}: the data holds {len(found)} recording(s): {', '.join(names)}")

@@ -1,4 +1,4 @@
-"""NGSIM files to the train / val / test windows that training and evaluation share.
+"""The --data recordings to the train / val / test windows that training and evaluation share.
 
 Training and evaluation call `load_splits` with the same files, window config and split seed,
 so evaluation sees exactly the vehicles training held out.
@@ -6,13 +6,13 @@ so evaluation sees exactly the vehicles training held out.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from training.data.labels import find_all_lane_changes
+from training.data.readers import kind_descriptions, reader_for
 from training.data.roads import road_named
-from training.data.sources import read_recordings
+from training.data.sources import expand, read_recordings
 from training.data.windows import (
     WindowConfig,
     WindowSet,
@@ -45,47 +45,18 @@ def load_splits(paths: list[str], road: str | None, config: WindowConfig, seed: 
     return Splits(splits, event_windows, recordings, events)
 
 
-HIGHD_DESCRIPTION = (
-    "real highD recordings (German motorways filmed from a drone; ika, RWTH Aachen University; "
-    "licensed for non-commercial research only)"
-)
-
-
 def describe_data(paths: list[str]) -> dict:
-    """What the files are, said plainly: simulated by `trajpred synth`, real highD recordings, or
-    brought by the user.
+    """What the files are, said plainly, by the readers that read them (training/data/readers.py):
+    simulated by `trajpred synth`, real highD recordings, or brought by the user.
 
-    A file counts as simulated only if a synth_manifest.json beside it lists it; a highD recording
-    is one the highD reader recognises (training/data/sources.py).
+    An NGSIM file counts as simulated only if a synth_manifest.json beside it lists it. Several
+    kinds together are "mixed", described by each kind's description, in the order of their names.
     """
-    from training.data.highd import is_highd
-    from training.data.sources import expand
-
     files = []
     for p in expand(paths):
-        path = Path(p)
-        if is_highd(p):
-            files.append({"file": path.name, "kind": "highd"})
-            continue
-        synth = path.parent / "synth_manifest.json"
-        is_sim = False
-        if synth.is_file():
-            try:
-                info = json.loads(synth.read_text())
-                listed = {Path(f.get("file", f) if isinstance(f, dict) else f).name for f in info.get("files", [])}
-                is_sim = path.name in listed
-            except (ValueError, AttributeError):
-                is_sim = False
-        files.append({"file": path.name, "kind": "simulated" if is_sim else "user_supplied"})
+        files.append({"file": Path(p).name, "kind": reader_for(p).kind(p)})
     kinds = {f["kind"] for f in files}
-    descriptions = {
-        "simulated": (
-            "simulated data: the SUMO twin of I-80 made by `trajpred synth` (a SUMO simulation written "
-            "in the NGSIM format), not real NGSIM recordings"
-        ),
-        "highd": HIGHD_DESCRIPTION,
-        "user_supplied": "user-supplied NGSIM-format files (origin not verified by trajpred)",
-    }
+    descriptions = kind_descriptions()
     if len(kinds) == 1:
         kind = kinds.pop()
         description = descriptions[kind]

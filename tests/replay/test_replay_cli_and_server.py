@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 
 import pytest
 from starlette.testclient import TestClient
 
 from app import cli
 from replay.page import PAGE_QUEUE_FRAMES, _Page, create_app
+from replay.player import SPEEDS
 from replay.recording import open_playback
 from replay.session import Options, Session
 from replay.synthetic import write_scene
@@ -65,6 +68,16 @@ def test_the_page_and_its_files_are_served(session):
         assert r.status_code == 200 and kind in r.headers["content-type"], name
     stats = client.get("/stats").json()
     assert stats["frames"] == 80 and stats["answered"] == 0 and stats["score"]["rmse"]["n"] == [0] * 5
+
+
+def test_the_speed_menu_offers_the_players_speeds(session):
+    page = TestClient(create_app(session.hub, session.summary)).get("/").text
+    menu = re.search(r'<select id="speed">(.*?)</select>', page, re.S).group(1)
+    options = re.findall(r'<option value="([^"]+)"( selected)?>([^<]+)</option>', menu)
+    # The values as replay.js writes a speed (String(x), "max" for null), one per speed, in order.
+    assert [value for value, _, _ in options] == ["max" if math.isinf(s) else f"{s:g}" for s in SPEEDS]
+    assert [label for _, _, label in options] == ["¼×", "½×", "1×", "2×", "4×", "8×", "max"]
+    assert [value for value, selected, _ in options if selected] == ["1"]
 
 
 def test_a_page_gets_the_road_and_its_controls_move_the_clock(session):

@@ -4,13 +4,16 @@ made by hand."""
 from __future__ import annotations
 
 import json
+import sys
+import types
 
 import numpy as np
 import pytest
 
 from app.core.contract import HISTORY_STEPS
 from replay.player import _is_track_error, frame_message, stream_url
-from replay.recording import Playback
+from replay.recording import Playback, open_playback
+from training.data.ngsim import write_ngsim
 from training.data.roads import TWIN_MOTORWAY
 from training.data.tracks import Recording, Track
 
@@ -116,3 +119,21 @@ def test_a_service_url_must_be_http():
 )
 def test_per_track_errors_are_told_from_frame_errors(error, per_track):
     assert _is_track_error(error) is per_track
+
+
+def test_where_a_box_sits_on_its_position_is_the_readers_word(tmp_path, monkeypatch):
+    # NGSIM positions are the front bumper's centre, highD's the box's centre (training/data/readers.py).
+    tracks = [straight(1, 1, 60, 1.875, 0.0)]
+    write_ngsim(Recording("hand.txt", TWIN_MOTORWAY, tracks), tmp_path / "hand.txt")
+    # A stand-in highD reader: this test is about which reader's word the playback takes.
+    highd = types.ModuleType("training.data.highd")
+    highd.is_highd = lambda path: str(path).endswith("_tracks.csv")
+    highd.recording_prefixes = lambda directory: []
+    highd.read_highd = lambda path: [Recording(f"{path}:{d}", TWIN_MOTORWAY, tracks) for d in ("upper", "lower")]
+    monkeypatch.setitem(sys.modules, "training.data.highd", highd)
+
+    data = [str(tmp_path / "hand.txt"), "01_tracks.csv"]
+    ngsim, names = open_playback(data)
+    assert ngsim.reference == "front" and names == [data[0], "01_tracks.csv:upper", "01_tracks.csv:lower"]
+    lower, _ = open_playback(data, index=2)
+    assert lower.reference == "centre" and lower.name == "01_tracks.csv:lower"

@@ -55,12 +55,11 @@ Errors are HighdFormatError, '<path>:<line>: <problem>', the problem naming the 
 at fault; line 0 means the file as a whole (missing, not gzip). Nothing is returned until all three
 files have been checked, so a bad recording is never half read.
 
-Speed: the tracks table is parsed by numpy's C reader (np.loadtxt) in one call; only when that
-fails does a scan run to name the line, chunk by chunk as in training/data/ngsim.py. Resampling is
-vectorised over all tracks at once. Measured here (2-core Xeon, numpy 2.4, a shared machine) on
-the shared 5 Hz copy: recording 26 (307,787 rows, gz) reads in about 0.5 s (0.46-0.94 s over
-five runs; gunzip 0.07-0.2 s, np.loadtxt 0.12 s), all five recordings in about 1.4 s
-(1.3-1.7 s); a non-number in its last line is reported in 0.8 s.
+Speed: a tracks file has hundreds of thousands of rows, too many for Python to parse one by one,
+so numpy's C reader (np.loadtxt) parses the table in one call; only when that fails does a scan
+run, chunk by chunk as in training/data/ngsim.py, to name the bad line: a good file pays nothing
+for the error reporting. Resampling is vectorised over all tracks at once for the same reason.
+How long reading takes: docs/PERFORMANCE.md, "Reading the data".
 """
 
 from __future__ import annotations

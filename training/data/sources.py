@@ -1,15 +1,12 @@
-"""What `--data` names: NGSIM files and highD recordings, read into Recordings.
+"""What `--data` names, read into Recordings by the readers of training/data/readers.py.
 
 A path on the command line is one of:
 
-- an NGSIM file (native or CSV, training/data/ngsim.py): one Recording on its road;
-- a highD recording (training/data/highd.py), named by any of its three files
-  (`01_tracks.csv.gz`, `01_tracksMeta.csv`, ...) or by its prefix `DIR/01`: one Recording per
-  driving direction, each on a road of its own;
-- a directory holding highD recordings (`../shared/data/highd`): every recording in it, in
-  order of their numbers.
-
-Anything else is an NGSIM file, and the NGSIM reader says what is wrong with it.
+- a file, or a name for a recording's files, that a reader claims (a highD recording by any of
+  its three files or its prefix `DIR/01`): read by that reader, into one Recording per road it
+  covers (NGSIM: one; highD: one per driving direction, each on a road of its own);
+- a directory: every recording a reader finds in it (highD: in order of their numbers);
+- anything else: read by the fallback, the NGSIM reader, which says what is wrong with it.
 """
 
 from __future__ import annotations
@@ -18,9 +15,10 @@ import argparse
 import os
 from pathlib import Path
 
+from training.data.readers import READERS, Reader, reader_for, recordings_in
 from training.data.tracks import Recording, Road
 
-DATA_HELP = "NGSIM trajectory files, highD recordings (DIR/NN or one of its files) or directories of them"
+DATA_HELP = ", ".join(reader.help for reader in READERS) + " or directories of them"
 
 
 def add_data_option(parser: argparse.ArgumentParser) -> None:
@@ -29,37 +27,32 @@ def add_data_option(parser: argparse.ArgumentParser) -> None:
 
 
 def expand(paths: list[str]) -> list[str]:
-    """The --data paths with every directory of highD recordings replaced by its recordings'
-    prefixes (sorted); a directory with none is an error naming it."""
-    from training.data.highd import recording_prefixes
-
+    """The --data paths with every directory replaced by the recordings in it (readers.recordings_in);
+    a directory with none is an error naming it."""
     out: list[str] = []
     for path in paths:
         if Path(path).is_dir():
-            found = recording_prefixes(path)
-            if not found:
-                raise ValueError(f"{path}: a directory, but it holds no highD recording (NN_tracks.csv[.gz])")
-            out.extend(found)
+            out.extend(recordings_in(os.fspath(path)))
         else:
             out.append(os.fspath(path))
     return out
 
 
-def read_recordings(paths: list[str], road: Road | None = None) -> list[Recording]:
-    """Every Recording the paths name, in their order (highD: upper direction, then lower).
+def read_with_readers(paths: list[str], road: Road | None = None) -> list[tuple[Recording, Reader]]:
+    """Every Recording the paths name, in their order (highD: upper direction, then lower), each
+    with the reader that read it.
 
-    road: forced road for NGSIM files (None: from each file's name); highD recordings always
-    carry their own markings, so a forced road is an error for them rather than silently ignored.
+    road: forced road for formats without markings of their own (NGSIM; None: from each file's
+    name); for a format that carries its own (highD) a forced road is an error rather than silently
+    ignored.
     """
-    from training.data.highd import is_highd, read_highd
-    from training.data.ngsim import read_ngsim
-
-    recordings: list[Recording] = []
+    found: list[tuple[Recording, Reader]] = []
     for path in expand(paths):
-        if is_highd(path):
-            if road is not None:
-                raise ValueError(f"{path}: a highD recording carries its own lane markings; drop --road")
-            recordings.extend(read_highd(path))
-        else:
-            recordings.append(read_ngsim(path, road))
-    return recordings
+        reader = reader_for(path)
+        found.extend((recording, reader) for recording in reader.recordings(path, road))
+    return found
+
+
+def read_recordings(paths: list[str], road: Road | None = None) -> list[Recording]:
+    """Every Recording the paths name, in their order (read_with_readers without the readers)."""
+    return [recording for recording, _ in read_with_readers(paths, road)]
