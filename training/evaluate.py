@@ -154,6 +154,11 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_win
     if ablation is not None:
         ablated = predict_windows(ablation, test_windows)
         trajectories["no_intention"] = (ablated.mode_x[:, contract.KEEP], ablated.mode_y[:, contract.KEEP])
+    # A model that sees the surroundings, also as a lone track (every neighbour slot empty): what a
+    # single-track request, or a sensor that sees nothing else, gets from it.
+    lone = predict_windows(predictor, test_windows, alone=True) if predictor.uses_surroundings else None
+    if lone is not None:
+        trajectories["model_lone"] = best_mode(lone)
     methods = {name: metrics.rmse_per_horizon(px, py, *truth) for name, (px, py) in trajectories.items()}
     # On all windows the 99 % that keep their lane hide what the intention does: the same methods
     # on the windows whose 5 s future crosses a marking alone.
@@ -193,6 +198,21 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_win
     # The binary score that published lane-change recognisers report: does the window's next
     # CHANGE_WITHIN_S cross a marking, and does the model say anything but keep.
     change_truth = metrics.crosses_within(ttc, metrics.CHANGE_WITHIN_S)
+    lone_result = {}
+    if lone is not None:
+        lone_series = anticipation_series(predict_windows(predictor, event_windows, alone=True), event_windows, events)
+        lone_result = {
+            "lone_track": {
+                "change_detection": {
+                    "within_s": metrics.CHANGE_WITHIN_S,
+                    **metrics.change_detection_report(change_truth, lone.best != contract.KEEP),
+                },
+                "intention_macro_f1": metrics.classification_report(true, lone.best)["macro_f1"],
+                "anticipation": metrics.anticipation(
+                    [(s["time_before_crossing_s"], s["probability"]) for s in lone_series]
+                ),
+            }
+        }
     result = {
         **methods,
         "lane_change_windows": {"windows": int(changing.sum()), **lane_change_methods},
@@ -208,6 +228,7 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_win
             "false_alarms": metrics.false_alarms(true, best, ttc),
         },
         "anticipation": metrics.anticipation([(s["time_before_crossing_s"], s["probability"]) for s in series]),
+        **lone_result,
         "counts": {
             "windows": int(len(test_windows)),
             "windows_per_class": {

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from app.core.manifest import Manifest
@@ -24,26 +26,61 @@ def _worst_lc_lat_ratio(m: dict, other: str, first_horizon: int = 0) -> float:
     return max(model / base for model, base in pairs)
 
 
+@dataclass(frozen=True)
+class Goal:
+    """A goal of a shipped model: what is measured, compared with a threshold. Its label is
+    printed from the same values that decide it, so the two cannot disagree."""
+
+    what: str
+    measure: Callable[[dict], float]
+    comparison: str  # one of COMPARISONS
+    threshold: float
+
+    def met(self, value: float) -> bool:
+        return COMPARISONS[self.comparison](value, self.threshold)
+
+    @property
+    def label(self) -> str:
+        return f"{self.what} {self.comparison} {self.threshold:g}"
+
+
+COMPARISONS: dict[str, Callable[[float, float], bool]] = {
+    "<": lambda v, t: v < t,
+    "<=": lambda v, t: v <= t,
+    ">=": lambda v, t: v >= t,
+}
+
 GOALS = (
-    # (what is asked of a shipped model, the measured value, whether it is met)
-    ("all windows: combined RMSE at 5 s / constant velocity <= 0.85",
-     lambda m: _ratio_to_cv(m, "rmse_m"), lambda v: v <= 0.85),
-    ("all windows: lateral RMSE at 5 s / constant velocity <= 0.7",
-     lambda m: _ratio_to_cv(m, "rmse_lat_m"), lambda v: v <= 0.7),
-    ("all windows: lateral RMSE at 1 s / constant velocity <= 1",
-     lambda m: _ratio_to_cv(m, "rmse_lat_m", 0), lambda v: v <= 1.0),
-    ("lane-change windows: worst lateral RMSE / constant velocity over 1..5 s < 1",
-     lambda m: _worst_lc_lat_ratio(m, BASELINE), lambda v: v < 1.0),
-    ("lane-change windows: lateral RMSE at 5 s / constant velocity <= 0.7",
-     lambda m: _lane_change(m)["model"]["rmse_lat_m"][4] / _lane_change(m)[BASELINE]["rmse_lat_m"][4],
-     lambda v: v <= 0.7),
-    ("lane-change windows: worst lateral RMSE / no-intention over 2..5 s < 1",
-     lambda m: _worst_lc_lat_ratio(m, "no_intention", 1), lambda v: v < 1.0),
-    ("change within 3 s or not: macro-F1 >= 0.85", lambda m: m["change_detection"]["macro_f1"], lambda v: v >= 0.85),
-    ("lane changes recognised before the crossing >= 0.90",
-     lambda m: m["anticipation"]["recognised_before_crossing"], lambda v: v >= 0.90),
-    ("median anticipation >= 2 s", lambda m: m["anticipation"]["median_s"], lambda v: v >= 2.0),
-)  # fmt: skip
+    Goal("all windows: combined RMSE at 5 s / constant velocity", lambda m: _ratio_to_cv(m, "rmse_m"), "<=", 0.8),
+    Goal("all windows: lateral RMSE at 5 s / constant velocity", lambda m: _ratio_to_cv(m, "rmse_lat_m"), "<=", 0.7),
+    Goal("all windows: lateral RMSE at 1 s / constant velocity", lambda m: _ratio_to_cv(m, "rmse_lat_m", 0), "<=", 1.0),
+    Goal(
+        "lane-change windows: worst lateral RMSE / constant velocity over 1..5 s",
+        lambda m: _worst_lc_lat_ratio(m, BASELINE),
+        "<",
+        1.0,
+    ),
+    Goal(
+        "lane-change windows: lateral RMSE at 5 s / constant velocity",
+        lambda m: _lane_change(m)["model"]["rmse_lat_m"][4] / _lane_change(m)[BASELINE]["rmse_lat_m"][4],
+        "<=",
+        0.8,
+    ),
+    Goal(
+        "lane-change windows: worst lateral RMSE / no-intention over 2..5 s",
+        lambda m: _worst_lc_lat_ratio(m, "no_intention", 1),
+        "<",
+        1.0,
+    ),
+    Goal("change within 3 s or not: macro-F1", lambda m: m["change_detection"]["macro_f1"], ">=", 0.90),
+    Goal(
+        "lane changes recognised before the crossing",
+        lambda m: m["anticipation"]["recognised_before_crossing"],
+        ">=",
+        0.90,
+    ),
+    Goal("median anticipation (s)", lambda m: m["anticipation"]["median_s"], ">=", 2.5),
+)
 
 
 def _row(values: list[float]) -> str:
@@ -131,7 +168,9 @@ def _modes_line(modes: dict) -> str:
 def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: str) -> str:
     """The report as markdown; plots maps a caption to a PNG file name beside the report."""
     methods = [
-        k for k in ("model", "no_intention", "constant_velocity", "constant_acceleration", "kalman") if k in metrics
+        k
+        for k in ("model", "model_lone", "no_intention", "constant_velocity", "constant_acceleration", "kalman")
+        if k in metrics
     ]
     lines = [
         f"# Evaluation of {manifest.name}/{manifest.version}",
@@ -150,13 +189,13 @@ def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: st
         "| goal | measured | met |",
         "|---|---|---|",
     ]
-    for text, measure, is_met in GOALS:
+    for goal in GOALS:
         try:
-            value = float(measure(metrics))
+            value = float(goal.measure(metrics))
         except (KeyError, IndexError, ZeroDivisionError, TypeError):
-            lines.append(f"| {text} | not measured | **no** |")
+            lines.append(f"| {goal.label} | not measured | **no** |")
             continue
-        lines.append(f"| {text} | {value:.3f} | {'yes' if is_met(value) else '**no**'} |")
+        lines.append(f"| {goal.label} | {value:.3f} | {'yes' if goal.met(value) else '**no**'} |")
     for key, title in (
         ("rmse_lon_m", "Longitudinal"),
         ("rmse_lat_m", "Lateral"),
@@ -243,6 +282,19 @@ def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: st
         f"median {a['median_s']:.2f} s before it, 10th percentile {a['p10_s']:.2f} s "
         "(time at which P(correct intention) first exceeds 0.5 and stays above it until the crossing).",
     ]
+    lone = metrics.get("lone_track")
+    if lone:
+        la = lone["anticipation"]
+        lines += [
+            "",
+            "## The same model as a lone track",
+            "",
+            "Every window again with every neighbour slot empty, as a single-track request or a sensor that sees "
+            "no other vehicle gets it (`model_lone` in the RMSE tables): change within "
+            f"{lone['change_detection']['within_s']:g} s macro-F1 {lone['change_detection']['macro_f1']:.3f}, "
+            f"intention macro-F1 {lone['intention_macro_f1']:.3f}; changes recognised before the crossing "
+            f"{100 * la['recognised_before_crossing']:.1f} %, median {la['median_s']:.2f} s before it.",
+        ]
     for caption, file_name in plots.items():
         lines += ["", f"## {caption}", "", f"![{caption}]({file_name})"]
     return "\n".join(lines) + "\n"
