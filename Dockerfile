@@ -71,7 +71,7 @@ COPY --from=builder /opt/venv /opt/venv
 COPY --from=builder /project/opt/venv /opt/venv
 COPY --from=builder /opt/trajpred /opt/trajpred
 
-# Every setting is a TRAJPRED_* variable, as for `trajpred serve` (README, "Container").
+# Every setting is a TRAJPRED_* variable, as for `trajpred serve` (docs/DEPLOY.md, "Container").
 # Threads: the defaults must suit a 2-CPU container, and neither ONNX Runtime nor OpenBLAS may size
 # its pool from the host's core count, which a CPU limit does not change: one intra-op thread per
 # session and two inference workers use both CPUs (docs/PERFORMANCE.md, "Where the time goes"); numpy's own work here is

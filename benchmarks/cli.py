@@ -3,8 +3,8 @@
 Each server is started alone (taskset -c 0,1), driven over loopback by the load generator in
 processes of its own (benchmarks/load.py), through every scenario; then its peak RSS is read and
 it is stopped. The table puts both side by side with service / baseline ratios, checks the goals
-set for the service (`goals` below), and is written to benchmarks/RESULTS.md with the command and
-the machine at its top.
+set for the service (benchmarks/goals.py), and is written to benchmarks/RESULTS.md with the command
+and the machine at its top.
 A benchmark, not a test: nothing here fails on a time.
 
 The service runs as `trajpred serve` would on the pinned cores: with its default of one server
@@ -25,6 +25,20 @@ import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from benchmarks.goals import (
+    BASELINE_THROUGHPUT,
+    BATCHED_THROUGHPUT,
+    CONCURRENT_P99,
+    CONCURRENT_THROUGHPUT,
+    MEMORY,
+    SINGLE_P50,
+    SINGLE_P99,
+    STREAM_LOST,
+    STREAM_P99,
+    WORLD_P50,
+    all_met,
+)
 
 if TYPE_CHECKING:  # the heavy imports happen in run(); the types only for annotations
     from app.core.manifest import Manifest
@@ -73,9 +87,10 @@ SCENARIOS = (
         "batch64", "{tracks}-track POST /v1/predict, {concurrency} concurrent clients", "http", 4, 64, scales=True
     ),
     # Clients offer permessage-deflate as websockets and browsers do by default. The service
-    # declines it (app/cli_serve.py: 83 ms a 200-track answer); the naive baseline, on uvicorn's
-    # defaults as a first version would be, accepts it. One sensor of 200 tracks is one connection
-    # whatever the processes: it does not scale.
+    # declines it (app/cli_serve.py: compressing a 200-track answer would hold the event loop for
+    # most of a 10 Hz frame; docs/PERFORMANCE.md, "The numbers behind the defaults"); the naive
+    # baseline, on uvicorn's defaults as a first version would be, accepts it. One sensor of 200
+    # tracks is one connection whatever the processes: it does not scale.
     Scenario("ws200", "WS /v1/stream, 1 connection x 200 tracks at 10 Hz", "stream", 1, 200),
     Scenario(
         "ws10x20",
@@ -503,62 +518,57 @@ def _cell(run: ServerRun, row: Row) -> str:
     return _fmt(value)
 
 
-MEMORY_GOAL_MB = 250.0
-"""The whole service, all its processes: judged on the largest PSS sum sampled (see render_report)."""
-
-
 def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | None, str]]:
-    """(goal, met (None: not measured), measured value) for every goal set for the service: the
-    absolute ones (issue 17's where they are set), then per scenario 3 times the naive baseline's
-    throughput at an equal or lower p99."""
+    """(goal, met (None: not measured), measured value) for every goal set for the service
+    (benchmarks/goals.py): the absolute ones, which a 2-core host must reach on its own, then per
+    scenario the margin over the naive baseline measured in the same run."""
 
     def v(scenario: str, key: str) -> Any:
         value = _value(service, scenario, key)
         return None if value == "failed" else value
 
-    def at_most(value: Any, limit: float) -> bool | None:
-        return None if value is None else value <= limit
-
-    def at_least(value: Any, limit: float) -> bool | None:
-        return None if value is None else value >= limit
-
     def stream_goal(key: str) -> tuple[str, bool | None, str]:
         p99, late, dropped, frames = (v(key, k) for k in ("p99_ms", "late", "dropped", "frames"))
-        met = None if p99 is None or late is None else p99 <= 50.0 and late == 0 and dropped == 0
+        lost = None if late is None or dropped is None else late + dropped
         return (
-            f"{title[key]}: frame-to-answer p99 ≤ 50 ms, no frame late or dropped",
-            met,
+            f"{title[key]}: {STREAM_P99.label}, {STREAM_LOST.label}",
+            all_met(STREAM_P99.met(p99), STREAM_LOST.met(lost)),
             f"p99 {_fmt(p99)} ms, {_fmt(late)} late and {_fmt(dropped)} dropped of {_fmt(frames)}",
         )
 
     title = titles(service)
-    flat_p50, world_p50 = v("single", "p50_ms"), v("single_world", "p50_ms")
+    flat_p50, flat_p99, world_p50 = v("single", "p50_ms"), v("single", "p99_ms"), v("single_world", "p50_ms")
+    world_ratio = _ratio(world_p50, flat_p50)
     memory = service.peak_pss_bytes
     rss = service.peak_rss_bytes
     out = [
-        ("single track: p50 ≤ 1.0 ms", at_most(v("single", "p50_ms"), 1.0), f"{_fmt(v('single', 'p50_ms'))} ms"),
-        ("single track: p99 ≤ 2.5 ms", at_most(v("single", "p99_ms"), 2.5), f"{_fmt(v('single', 'p99_ms'))} ms"),
+        (f"single track: {SINGLE_P50.label}", SINGLE_P50.met(flat_p50), f"{_fmt(flat_p50)} ms"),
+        (f"single track: {SINGLE_P99.label}", SINGLE_P99.met(flat_p99), f"{_fmt(flat_p99)} ms"),
         (
-            "single track in world coordinates: p50 ≤ 1.2 × the road-aligned p50",
-            None if flat_p50 is None else at_most(world_p50, 1.2 * flat_p50),
-            f"{_fmt(world_p50)} ms, ×{_fmt(_ratio(world_p50, flat_p50))}",
+            f"single track in world coordinates: {WORLD_P50.label}",
+            WORLD_P50.met(world_ratio),
+            f"{_fmt(world_p50)} ms, ×{_fmt(world_ratio)}",
         ),
         (
-            f"{title['c32']}: ≥ 2,500 req/s",
-            at_least(v("c32", "requests_per_s"), 2500),
+            f"{title['c32']}: {CONCURRENT_THROUGHPUT.label}",
+            CONCURRENT_THROUGHPUT.met(v("c32", "requests_per_s")),
             f"{_fmt(v('c32', 'requests_per_s'))} req/s",
         ),
-        (f"{title['c32']}: p99 ≤ 20 ms", at_most(v("c32", "p99_ms"), 20.0), f"{_fmt(v('c32', 'p99_ms'))} ms"),
         (
-            "batched: ≥ 5,000 track predictions/s",
-            at_least(v("batch64", "tracks_per_s"), 5000),
+            f"{title['c32']}: {CONCURRENT_P99.label}",
+            CONCURRENT_P99.met(v("c32", "p99_ms")),
+            f"{_fmt(v('c32', 'p99_ms'))} ms",
+        ),
+        (
+            f"batched: {BATCHED_THROUGHPUT.label}",
+            BATCHED_THROUGHPUT.met(v("batch64", "tracks_per_s")),
             f"{_fmt(v('batch64', 'tracks_per_s'))} track predictions/s",
         ),
         stream_goal("ws200"),
         stream_goal("ws10x20"),
         (
-            f"whole service (all {service.processes} processes) ≤ {MEMORY_GOAL_MB:.0f} MB (peak PSS)",
-            None if memory is None else memory <= MEMORY_GOAL_MB * 1e6,
+            f"whole service (all {service.processes} processes): {MEMORY.label}",
+            MEMORY.met(None if memory is None else memory / 1e6),
             "—"
             if memory is None
             else f"{memory / 1e6:,.0f} MB PSS; peak RSS summed over the processes {_fmt(rss and rss / 1e6)} MB",
@@ -576,9 +586,9 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
         else:
             # A baseline that answered nothing has no p99: any answered p99 is lower.
             p99_ok = s99 is not None and (b99 in (None, "failed") or s99 <= b99)
-            met = ratio >= 3.0 and p99_ok
+            met = BASELINE_THROUGHPUT.met(ratio) and p99_ok
             text = f"×{_fmt(ratio)} throughput, p99 {_fmt(s99)} vs {_fmt(b99 if b99 != 'failed' else None)} ms"
-        out.append((f"≥ 3× the baseline, equal or lower p99: {title[scenario]}", met, text))
+        out.append((f"{title[scenario]}: {BASELINE_THROUGHPUT.label} at an equal or lower p99", met, text))
     return out
 
 

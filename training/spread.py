@@ -1,4 +1,4 @@
-"""The spread head: how far to trust each predicted step (issue 14, beyond the paper).
+"""The spread head: how far to trust each predicted step (beyond the paper).
 
 After the trajectory network is trained, its LSTM and point head are frozen and a second dense
 layer on the same last hidden state learns, per future step, the log standard deviation of the
@@ -16,10 +16,13 @@ Then a per-step, per-axis factor on the validation windows (calibrate_scale), by
 - "level": the factor that levels the misses of the shares within 1 and 2 sigma. Position errors
   have heavier tails than a Gaussian (most vehicles keep their lane within centimetres, a few
   drift or start a change), so no factor puts both shares where a Gaussian has them; this one
-  makes the larger miss smallest, by narrowing the spreads until 1 sigma covers about 72 %.
-"nll" was chosen on highD's validation recordings (26, 30): "level" narrowed the twin-trained
-lateral spreads to 0.4 x and left real drivers outside 2 sigma a quarter of the time, where
-"nll" errs on the wide side (docs in the README, "How good is the shipped model").
+  makes the larger miss smallest, by narrowing the spreads until 1 sigma holds as many points too
+  many as 2 sigma holds too few.
+"nll" is the default because it errs on the wide side when both shares cannot be met: a sigma too
+wide costs a planner some caution, one too narrow puts more true positions outside 2 sigma than
+the 4.6 % the planner allows for, the unsafe side. That is where "level" put twin-trained spreads
+on real drivers (highD's validation recordings; by how much: docs/MODEL.md, "How sure: the spreads
+of dual_lstm/6").
 """
 
 from __future__ import annotations

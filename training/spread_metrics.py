@@ -7,9 +7,10 @@ Two readings of one prediction are scored:
 - the most probable mode alone, a Gaussian per axis around its point with its sigma_x, sigma_y:
   what a planner that takes one trajectory uses; its coverage is the share of true positions
   within k sigma;
-- the mixture of all modes weighted by their intention probabilities (README, "How sure"): the
-  model's whole distribution; its coverage is the share inside the mixture's central interval
-  of the same probability mass as k sigma of a Gaussian (68.3 %, 95.4 %), per axis.
+- the mixture of all modes weighted by their intention probabilities (docs/API.md, "How sure:
+  combining modes, probabilities and spreads"): the model's whole distribution; its coverage is
+  the share inside the mixture's central interval of the same probability mass as k sigma of a
+  Gaussian (68.3 %, 95.4 %), per axis.
 """
 
 from __future__ import annotations

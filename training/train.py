@@ -50,8 +50,8 @@ class TrainConfig:
     # else was running (a wall-clock cap gave a run beside a test suite half the epochs).
     max_minutes_per_network: float = 9.0
     # An epoch is a fresh random draw of at most this many training windows: congested traffic
-    # gives hundreds of thousands of near-identical keep windows, and the 30-minute budget on
-    # 2 cores is better spent on more, shorter epochs (more learning-rate and stopping decisions).
+    # gives hundreds of thousands of near-identical keep windows, and a fixed compute budget is
+    # better spent on more, shorter epochs (more learning-rate and stopping decisions).
     max_windows_per_epoch: int = 40000
     # Each road (the twin's I-80 and its motorway) gets an equal share of every epoch's draw
     # rather than a share by its number of windows: the congested I-80 regime, slow vehicles long
@@ -59,9 +59,11 @@ class TrainConfig:
     # motorway drivers look like.
     balance_roads: bool = False
     # The trajectory networks' lateral skip: constant velocity (x_dev_last + x_dev_dot_last * t)
-    # rather than the last position alone (see training.models.TrajectoryNet). Chosen on highD's
-    # validation recordings with dual_lstm/5: lateral RMSE at 1 s 0.96 x constant velocity's
-    # against 1.08 x without it, and lower at every horizon on the lane-change windows.
+    # rather than the last position alone (see training.models.TrajectoryNet). Constant velocity is
+    # what the network must beat in a change's first seconds; with it as the skip the network
+    # learns only the departure from it, instead of re-deriving a speed times a time from
+    # normalised features. How it measured on highD's validation recordings: docs/MODEL.md, "How it
+    # was made and chosen".
     velocity_skip: bool = True
     # The trajectory network's spread head (training.spread): per-step standard deviations of the
     # positions, fitted after the network with it frozen, so the points do not change.

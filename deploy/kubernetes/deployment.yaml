@@ -2,7 +2,7 @@
 #
 #   kubectl apply -f deploy/kubernetes/        # this file, service.yaml, pdb.yaml, hpa.yaml
 #
-# The image is the one `docker build -t trajpred .` makes (README, "Container"); for a cluster, push it
+# The image is the one `docker build -t trajpred .` makes (docs/DEPLOY.md, "Container"); for a cluster, push it
 # to a registry the nodes can pull from and set that name below (or `kubectl set image`).
 #
 # The service is stateless: every replica loads the same model from its image and answers any request.
@@ -10,7 +10,8 @@
 # session stickiness beyond that connection, which the Service's load balancing never moves: a
 # reconnecting client may land on any replica and warms its tracks up again (50 frames, 5 s at 10 Hz).
 #
-# scripts/kube_smoke.py runs this Deployment for real with `podman kube play` (README, "Deployment").
+# scripts/kube_smoke.py runs this Deployment for real with `podman kube play` (docs/DEPLOY.md, "How it is
+# tested, and what podman plays").
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -88,7 +89,7 @@ spec:
             # batcher, on one port). Set rather than left to its default, which counts the CPUs of the
             # container's cgroup quota: said here, it stays in step with the limit when one is edited.
             # Each process's inference threads are the image's (TRAJPRED_WORKERS and the ONNX Runtime
-            # threads: README, "Container"): set them here too when the limit changes.
+            # threads: docs/DEPLOY.md, "Container"): set them here too when the limit changes.
             - name: TRAJPRED_PROCESSES
               value: "2"
             # The processes' Prometheus files (multiprocess mode; /metrics sums them): in the

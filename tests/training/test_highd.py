@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.core.road import current_lane, off_road
+from training.data.checks import Rule
 from training.data.highd import HighdFormatError, is_highd, read_highd, recording_prefixes
 
 # Image y of the lane markings, m: 3 + 3 lanes of 3.75 m. Upper lanes 2, 3, 4 (2 on the right of
@@ -380,6 +381,37 @@ def test_bad_input_names_file_line_and_column(tmp_path, case, kind, mutate, line
     assert (e.path, e.line, e.column) == (path, line, column), str(e)
     if column is not None:
         assert column in e.problem, str(e)
+
+
+# The wording of a broken value rule is the NGSIM reader's too (training/data/checks.py): a bulk-checked
+# value as a number, a value of a one-row-per-track file as its token.
+WORDED = [
+    ("width zero", set_cell(TRACKS, 3, "width", "0"), "width must be a positive number, got 0"),
+    ("frame fraction", set_cell(TRACKS, 4, "frame", "5.5"), "frame must be a non-negative integer, got 5.5"),
+    ("y NaN", set_cell(TRACKS, 10, "y", "nan"), "y must be a finite number, got nan"),
+    ("x text", set_cell(TRACKS, 7, "x", "abc"), "x is not a number: 'abc'"),
+    ("meta id negative", set_cell(META, 3, "id", "-4"), "id must be a non-negative integer, got '-4'"),
+    ("frameRate zero", set_cell(REC, 0, "frameRate", "0"), "frameRate must be a positive number, got '0'"),
+]
+
+
+@pytest.mark.parametrize("mutate, problem", [c[1:] for c in WORDED], ids=[c[0] for c in WORDED])
+def test_a_broken_value_rule_is_worded_as_in_every_reader(tmp_path, mutate, problem):
+    tables = highd_tables()
+    mutate(tables)
+    with pytest.raises(HighdFormatError) as info:
+        read_highd(write_highd(tmp_path, tables))
+    assert info.value.problem == problem, str(info.value)
+
+
+VALUES = [0.0, 1.0, 2.5, -1.0, -0.5, 1e300, 2.0**53, 2.0**53 + 2, math.inf, -math.inf, math.nan]
+
+
+@pytest.mark.parametrize("rule", list(Rule))
+def test_a_rule_holds_alike_for_one_value_and_for_a_column(rule):
+    # The meta files are checked value by value, the tracks file by column: both must refuse the same.
+    column = rule.holds(np.asarray(VALUES))
+    assert [rule.holds_for(v) for v in VALUES] == column.tolist()
 
 
 @pytest.mark.parametrize("kind", ["recordingMeta", "tracksMeta", "tracks"])

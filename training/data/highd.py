@@ -59,6 +59,7 @@ Speed: a tracks file has hundreds of thousands of rows, too many for Python to p
 so numpy's C reader (np.loadtxt) parses the table in one call; only when that fails does a scan
 run, chunk by chunk as in training/data/ngsim.py, to name the bad line: a good file pays nothing
 for the error reporting. Resampling is vectorised over all tracks at once for the same reason.
+What a value must be is training/data/checks.py's, shared with the NGSIM reader.
 How long reading takes: docs/PERFORMANCE.md, "Reading the data".
 """
 
@@ -67,7 +68,6 @@ from __future__ import annotations
 import codecs
 import gzip
 import logging
-import math
 import os
 import re
 import zlib
@@ -78,6 +78,7 @@ import numpy as np
 
 from app.core.contract import DT_S
 from app.core.road import RoadGeometryError, current_lane, validate_markings
+from training.data.checks import Rule, broken, first_broken, not_a_number
 from training.data.resample import grid, hermite, low_pass, low_pass_kernel, slopes
 from training.data.tracks import MIN_TRACK_STEPS, Recording, Road, Track
 
@@ -100,24 +101,18 @@ _TRACKS_META_OPTIONAL = ("width", "numFrames")
 _RECORDING_META_COLUMNS = ("frameRate", "upperLaneMarkings", "lowerLaneMarkings")
 _RECORDING_META_OPTIONAL = ("id",)
 
-_FINITE = "a finite number"
-_POSITIVE = "a positive number"
-_NON_NEGATIVE_INT = "a non-negative integer"
-_POSITIVE_INT = "a positive integer"
-
 # What each numeric value of the tracks file must be.
-_TRACKS_RULES: dict[str, str] = {
-    "frame": _NON_NEGATIVE_INT,
-    "id": _NON_NEGATIVE_INT,
-    "x": _FINITE,
-    "y": _FINITE,
-    "width": _POSITIVE,
-    "height": _POSITIVE,
-    "xVelocity": _FINITE,
-    "yVelocity": _FINITE,
-    "laneId": _NON_NEGATIVE_INT,
+_TRACKS_RULES: dict[str, Rule] = {
+    "frame": Rule.NON_NEGATIVE_INT,
+    "id": Rule.NON_NEGATIVE_INT,
+    "x": Rule.FINITE,
+    "y": Rule.FINITE,
+    "width": Rule.POSITIVE,
+    "height": Rule.POSITIVE,
+    "xVelocity": Rule.FINITE,
+    "yVelocity": Rule.FINITE,
+    "laneId": Rule.NON_NEGATIVE_INT,
 }
-_MAX_EXACT_INT = 2.0**53  # larger floats are no longer exact integers
 
 
 _FILE_NAME = re.compile(r"^(\d+)_(recordingMeta|tracksMeta|tracks)\.csv(\.gz)?$", re.ASCII)
@@ -331,36 +326,15 @@ def _rows(f: _Text, header: _Header) -> list[tuple[int, list[str]]]:
     return rows
 
 
-def _number(path: Path, line: int, column: str, token: str, rule: str) -> float:
+def _number(path: Path, line: int, column: str, token: str, rule: Rule) -> float:
     """token as a float obeying rule, or HighdFormatError naming line and column."""
     try:
         value = float(token)
     except ValueError:
-        raise HighdFormatError(path, line, f"{column} is not a number: {token[:40]!r}", column) from None
-    if not _scalar_obeys(value, rule):
-        raise HighdFormatError(path, line, f"{column} must be {rule}, got {token[:40]!r}", column)
+        raise HighdFormatError(path, line, not_a_number(column, token), column) from None
+    if not rule.holds_for(value):
+        raise HighdFormatError(path, line, broken(column, rule, token), column)
     return value
-
-
-def _scalar_obeys(value: float, rule: str) -> bool:
-    """Whether one value is what rule says: _obeys for a scalar, without numpy's per-call cost."""
-    if rule == _FINITE:
-        return math.isfinite(value)
-    if rule == _POSITIVE:
-        return math.isfinite(value) and value > 0
-    low = 1.0 if rule == _POSITIVE_INT else 0.0
-    return low <= value <= _MAX_EXACT_INT and value == math.floor(value)
-
-
-def _obeys(v: np.ndarray, rule: str) -> np.ndarray:
-    """Boolean mask, shape of v: the values that are what rule says (NaN never is)."""
-    with np.errstate(invalid="ignore"):
-        if rule == _FINITE:
-            return np.isfinite(v)
-        if rule == _POSITIVE:
-            return np.isfinite(v) & (v > 0)
-        low = 1.0 if rule == _POSITIVE_INT else 0.0
-        return (v >= low) & (v <= _MAX_EXACT_INT) & (v == np.floor(v))
 
 
 def _read_recording_meta(path: Path) -> _RecordingMeta:
@@ -372,10 +346,10 @@ def _read_recording_meta(path: Path) -> _RecordingMeta:
         raise HighdFormatError(path, rows[1][0], f"expected one data row, got {len(rows)}")
     line, fields = rows[0]
     cell = {name: fields[i] for name, i in header.columns.items()}
-    frame_rate = _number(path, line, "frameRate", cell["frameRate"], _POSITIVE)
+    frame_rate = _number(path, line, "frameRate", cell["frameRate"], Rule.POSITIVE)
     recording_id = None
     if "id" in cell:
-        recording_id = int(_number(path, line, "id", cell["id"], _NON_NEGATIVE_INT))
+        recording_id = int(_number(path, line, "id", cell["id"], Rule.NON_NEGATIVE_INT))
     upper = _markings(path, line, "upperLaneMarkings", cell["upperLaneMarkings"])
     lower = _markings(path, line, "lowerLaneMarkings", cell["lowerLaneMarkings"])
     if upper[-1] >= lower[0]:
@@ -390,7 +364,7 @@ def _read_recording_meta(path: Path) -> _RecordingMeta:
 
 def _markings(path: Path, line: int, column: str, token: str) -> np.ndarray:
     """A ';'-separated marking list (image y, m) as a sorted (M,) array, M >= 2."""
-    values = [_number(path, line, column, part.strip(), _FINITE) for part in token.split(";") if part.strip()]
+    values = [_number(path, line, column, part.strip(), Rule.FINITE) for part in token.split(";") if part.strip()]
     try:
         return validate_markings(values)
     except RoadGeometryError as e:
@@ -406,7 +380,7 @@ def _read_tracks_meta(path: Path) -> _TracksMeta:
     seen: dict[int, int] = {}
     for line, fields in rows:
         cell = {name: fields[i] for name, i in header.columns.items()}
-        vid = int(_number(path, line, "id", cell["id"], _NON_NEGATIVE_INT))
+        vid = int(_number(path, line, "id", cell["id"], Rule.NON_NEGATIVE_INT))
         if vid in seen:
             raise HighdFormatError(path, line, f"id {vid} appears twice (first on line {seen[vid]})", "id")
         seen[vid] = line
@@ -423,9 +397,9 @@ def _read_tracks_meta(path: Path) -> _TracksMeta:
         v_class.append(CLASSES[name.lower()])
         direction.append(int(token))
         if "width" in header.columns:
-            width.append(_number(path, line, "width", cell["width"], _POSITIVE))
+            width.append(_number(path, line, "width", cell["width"], Rule.POSITIVE))
         if "numFrames" in header.columns:
-            num_frames.append(int(_number(path, line, "numFrames", cell["numFrames"], _NON_NEGATIVE_INT)))
+            num_frames.append(int(_number(path, line, "numFrames", cell["numFrames"], Rule.NON_NEGATIVE_INT)))
     return _TracksMeta(
         ids=np.asarray(ids, np.int64),
         lines=np.asarray(lines, np.int64),
@@ -450,15 +424,10 @@ def _read_tracks(path: Path) -> _TracksTable:
     if table.values["id"].size == 0:
         raise HighdFormatError(path, 1, "header row but no data rows")
 
-    first: tuple[int, str] | None = None  # (row, column) of the first bad value
-    for name, v in table.values.items():
-        bad = np.flatnonzero(~_obeys(v, _TRACKS_RULES[name]))
-        if bad.size and (first is None or bad[0] < first[0]):
-            first = (int(bad[0]), name)
+    first = first_broken(table.values, _TRACKS_RULES)
     if first is not None:
         row, name = first
-        value = float(table.values[name][row])
-        problem = f"{name} must be {_TRACKS_RULES[name]}, got {value:.10g}"
+        problem = broken(name, _TRACKS_RULES[name], float(table.values[name][row]))
         raise HighdFormatError(path, table.line_of(row), problem, name)
     return table
 
@@ -482,7 +451,8 @@ def _tracks_fast(f: _Text, header: _Header, names: list[str]) -> _TracksTable:
 
 _SCAN_CHUNK_LINES = 20_000
 """The scan hands np.loadtxt this many lines at a time and reads line by line only a chunk it
-rejects, so a bad line near the end of a large file is found in about a second."""
+rejects, so a bad line near the end of a large file costs the Python parse of one chunk, not of
+every line before it."""
 
 
 def _tracks_scan(f: _Text, header: _Header, names: list[str]) -> _TracksTable:
@@ -523,7 +493,7 @@ def _chunk_by_line(path: Path, chunk: list[str], first_number: int, header: _Hea
             try:
                 row.append(float(token))
             except ValueError:
-                raise HighdFormatError(path, number, f"{name} is not a number: {token[:40]!r}", name) from None
+                raise HighdFormatError(path, number, not_a_number(name, token), name) from None
         rows.append(row)
     return np.asarray(rows, np.float64).reshape(len(rows), len(names))
 

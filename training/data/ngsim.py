@@ -13,10 +13,12 @@ In the file: feet, ft/s, ft/s^2, frames of 0.1 s, Global_Time in ms. In a Track:
 Both are NGSIM's front centre of the vehicle; they are kept as they are, since the features use
 the lateral position and the derivatives of y, which a constant offset does not change.
 
-Speed: the whole table is parsed by numpy's C reader (np.loadtxt). Only when that fails does the
-scan run, to name the offending line: it hands numpy 20,000 lines at a time and reads line by line
-only the chunks numpy rejects. Measured here for 1.2 million rows (one I-80 file): about 2 s to
-read, 4 s to report a bad last line, 4.3 s to write.
+Speed: an I-80 file has over a million rows, too many for Python to parse one by one, so the whole
+table is parsed by numpy's C reader (np.loadtxt). Only when that fails does the scan run, to name
+the offending line: it hands numpy _SCAN_CHUNK_LINES lines at a time and reads line by line only
+the chunks numpy rejects, so a good file pays nothing for the error reporting. What a value must be
+is training/data/checks.py's, shared with the highD reader. How long reading and writing take:
+docs/PERFORMANCE.md, "Reading the data".
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from app.core.contract import DT_S
+from training.data.checks import Rule, broken, first_broken, not_a_number
 from training.data.roads import FT_TO_M, guess_road, road_named
 from training.data.tracks import MIN_TRACK_STEPS, Recording, Road, Track
 
@@ -67,25 +70,20 @@ GLOBAL_TIME_EPOCH_MS = 1_113_433_200_000
 DECIMALS = 3
 """Decimals of every length and speed written: 0.001 ft is 0.3 mm, far below NGSIM's noise."""
 
-_POSITIVE_INT = "a positive integer"
-_NON_NEGATIVE_INT = "a non-negative integer"
-_FINITE = "a finite number"
-
 # The columns the reader uses and what each value must be. Ids and frames start at 1 in NGSIM
 # (0 means "no vehicle" in Preceding / Following); Lane_ID 0 is "unknown" in a Track.
-_RULES: dict[str, str] = {
-    "Vehicle_ID": _POSITIVE_INT,
-    "Frame_ID": _POSITIVE_INT,
-    "Local_X": _FINITE,
-    "Local_Y": _FINITE,
-    "v_Length": _FINITE,
-    "v_Class": _NON_NEGATIVE_INT,
-    "Lane_ID": _NON_NEGATIVE_INT,
+_RULES: dict[str, Rule] = {
+    "Vehicle_ID": Rule.POSITIVE_INT,
+    "Frame_ID": Rule.POSITIVE_INT,
+    "Local_X": Rule.FINITE,
+    "Local_Y": Rule.FINITE,
+    "v_Length": Rule.FINITE,
+    "v_Class": Rule.NON_NEGATIVE_INT,
+    "Lane_ID": Rule.NON_NEGATIVE_INT,
 }
 # A CSV header must name these; without the others Tracks take their defaults (length 4.5 m,
 # class 2, lane 0 = unknown), so that trimmed exports of positions only still load.
 _REQUIRED: tuple[str, ...] = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y")
-_MAX_EXACT_INT = 2.0**53  # larger floats are no longer exact integers
 
 # v_Width in feet per v_Class, for the writer: a Track carries no width.
 _WIDTH_FT: dict[int, float] = {1: 3.0, 2: 6.0, 3: 8.5}
@@ -246,7 +244,8 @@ def _unquote(text: str) -> str:
 
 _SCAN_CHUNK_LINES = 20_000
 """The scan gives np.loadtxt this many lines at a time, and reads line by line only a chunk it
-rejects: a bad last line of a 1.2-million-row file is then found in seconds, not a quarter minute."""
+rejects: a bad line near the end of a large file costs the Python parse of one chunk, not of every
+line before it."""
 
 
 def _scan(path: str | os.PathLike, layout: _Layout) -> _Table:
@@ -337,8 +336,7 @@ def _chunk_by_line(
             try:
                 row.append(float(token))
             except ValueError:
-                problem = f"{layout.names[i]} is not a number: {token[:40]!r}"
-                raise NgsimFormatError(path, number, problem) from None
+                raise NgsimFormatError(path, number, not_a_number(layout.names[i], token)) from None
         rows.append(row)
         numbers.append(number)
         if layout.location is not None:
@@ -350,25 +348,12 @@ def _chunk_by_line(
 
 def _check_values(path: str | os.PathLike, layout: _Layout, table: _Table) -> None:
     """Raises NgsimFormatError at the first row whose used values break _RULES."""
-    first: tuple[int, str, float] | None = None  # (row, column, value)
-    for name, rule in _RULES.items():
-        if name not in table.values:
-            continue
-        v = table.values[name]
-        if rule == _FINITE:
-            bad = ~np.isfinite(v)
-        else:
-            low = 1.0 if rule == _POSITIVE_INT else 0.0
-            with np.errstate(invalid="ignore"):
-                bad = ~((v >= low) & (v <= _MAX_EXACT_INT) & (v == np.floor(v)))  # NaN is bad too
-        where = np.flatnonzero(bad)
-        if where.size and (first is None or where[0] < first[0]):
-            first = (int(where[0]), name, float(v[where[0]]))
+    first = first_broken(table.values, _RULES)
     if first is None:
         return
-    row, name, value = first
+    row, name = first
     line = int(table.line_numbers[row]) if table.line_numbers is not None else _line_of_row(path, layout, row)
-    raise NgsimFormatError(path, line, f"{name} must be {_RULES[name]}, got {value:.10g}")
+    raise NgsimFormatError(path, line, broken(name, _RULES[name], float(table.values[name][row])))
 
 
 def _line_of_row(path: str | os.PathLike, layout: _Layout, row: int) -> int:
@@ -585,11 +570,11 @@ def _checked_arrays(track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if x.size == 0:
         raise ValueError(f"track {track.key}: has no rows")
     for name, v in (("x", x), ("y", y)):
-        bad = np.flatnonzero(~np.isfinite(v))
+        bad = np.flatnonzero(~Rule.FINITE.holds(v))
         if bad.size:
             raise ValueError(f"track {track.key}: {name} is not finite at step {bad[0]}")
     if not np.issubdtype(lane.dtype, np.integer) or np.any(lane < 0):
         raise ValueError(f"track {track.key}: lane_id must be non-negative integers")
-    if not np.isfinite(track.length_m) or track.length_m <= 0:
-        raise ValueError(f"track {track.key}: length_m must be a positive number, got {track.length_m}")
+    if not Rule.POSITIVE.holds_for(float(track.length_m)):
+        raise ValueError(f"track {track.key}: length_m must be {Rule.POSITIVE}, got {track.length_m}")
     return x, y, lane
