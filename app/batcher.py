@@ -3,8 +3,11 @@
 Work waits in one bounded queue, counted in tracks. Each of N worker threads takes up to
 `max_batch_tracks` tracks, waiting at most `max_wait_s` after the oldest one arrived for the
 batch to fill (Triton's max queue delay), groups them by road (one `predict` call needs one set of
-lane markings) and runs the predictor. ONNX Runtime and numpy release the GIL while they compute,
-so two workers use both cores while the event loop keeps serving.
+lane markings) and runs the predictor. What is submitted is a scene (app/scene.py); for a model
+that sees the surrounding vehicles, a scene's surroundings are computed once, over the whole scene,
+by the first worker that takes a piece of it, and each batch takes the rows of its pieces. ONNX
+Runtime and numpy release the GIL while they compute, so two workers use both cores while the event
+loop keeps serving.
 
 A large request is split across batches (and so across workers); a small one shares a batch with
 others. A small submission that is alone (its caller says so) while the batcher is idle runs on
@@ -26,7 +29,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -36,12 +39,17 @@ from app.core import contract
 from app.errors import Overloaded, ShuttingDown
 from app.metrics import Metrics
 from app.predictor import Predictions
+from app.scene import Scene
 
 logger = logging.getLogger("trajpred.batcher")
 
 T = TypeVar("T")
-PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], Predictions]
-"""Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None -> Predictions of B."""
+PredictFn = Callable[[np.ndarray, np.ndarray, "np.ndarray | None", "np.ndarray | None"], Predictions]
+"""Predictor.predict: x, y (B, HISTORY_STEPS) m, markings (M,) m or None, neighbours (B,
+HISTORY_STEPS, N_SURROUNDING) or None -> Predictions of B."""
+NeighboursFn = Callable[[Scene], "np.ndarray | None"]
+"""Predictor.scene_neighbours: a scene -> (N, HISTORY_STEPS, N_SURROUNDING) surroundings of its N
+predicted tracks."""
 
 RATE_SMOOTHING = 0.2
 """Weight of the newest batch in the moving average of a worker's tracks/s."""
@@ -49,10 +57,9 @@ RATE_SMOOTHING = 0.2
 
 @dataclass(eq=False)
 class _Job:
-    """One submission: its inputs, the outputs filled in piece by piece, and where to answer."""
+    """One submission: its scene, the outputs filled in piece by piece, and where to answer."""
 
-    x: np.ndarray  # (N, HISTORY_STEPS) m
-    y: np.ndarray  # (N, HISTORY_STEPS) m
+    scene: Scene
     finish: Callable[[Predictions], Any]  # runs on the worker thread once every track is done
     loop: asyncio.AbstractEventLoop
     future: asyncio.Future
@@ -64,9 +71,14 @@ class _Job:
     sigma_x: np.ndarray | None = None  # (N, 3, HORIZON_STEPS) m, once a batch brings spreads
     sigma_y: np.ndarray | None = None  # (N, 3, HORIZON_STEPS) m
     failed: bool = False
+    # (N, HISTORY_STEPS, N_SURROUNDING) float32, set once by the first worker that needs it (under
+    # neighbours_lock, its own: computing them must not hold up the batcher's lock, which the event
+    # loop takes to submit), never changed after; None until then, or for a model without them.
+    neighbours: np.ndarray | None = None
+    neighbours_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
-        n, k, h = len(self.x), len(contract.INTENTIONS), contract.HORIZON_STEPS
+        n, k, h = len(self.scene), len(contract.INTENTIONS), contract.HORIZON_STEPS
         self.probabilities = np.empty((n, k))
         self.mode_x = np.empty((n, k, h))
         self.mode_y = np.empty((n, k, h))
@@ -90,6 +102,7 @@ class Batcher:
         self,
         predict: PredictFn,
         *,
+        neighbours: NeighboursFn | None = None,
         workers: int = 2,
         max_batch_tracks: int = 64,
         max_wait_s: float = 0.0,
@@ -100,6 +113,7 @@ class Batcher:
         metrics: Metrics | None = None,
     ):
         self._predict = predict
+        self._neighbours = neighbours  # None: the model sees no surroundings, none are computed
         self.workers = workers
         self.max_batch_tracks = max_batch_tracks
         self.max_wait_s = max_wait_s
@@ -165,32 +179,24 @@ class Batcher:
         for thread in self._threads:
             thread.join(timeout_s)
 
-    async def submit(
-        self,
-        x: np.ndarray,
-        y: np.ndarray,
-        markings: Sequence[np.ndarray | None] | None,
-        finish: Callable[[Predictions], T],
-        alone: bool = False,
-    ) -> T:
-        """Predicts N tracks and returns finish(predictions), computed on a worker thread.
+    async def submit(self, scene: Scene, finish: Callable[[Predictions], T], alone: bool = False) -> T:
+        """Predicts a scene's N tracks and returns finish(predictions), computed on a worker thread.
 
-        x, y: (N, HISTORY_STEPS) m, already validated; markings: per track (M,) m or None for the
-        model's road, or None for all on the model's road. alone: the caller has no other work
-        on its way here (no other request in flight); then a submission of at most
+        scene: already validated (app/validation.py, app/stream.py); its context tracks cost the
+        surroundings only and are not counted against the queue. alone: the caller has no other
+        work on its way here (no other request in flight); then a submission of at most
         inline_max_tracks on one road, while nothing is queued or running, is computed on the
         caller's thread. Raises Overloaded if the queue cannot take N more tracks, ShuttingDown
         once closed.
         """
-        n = len(x)
+        n = len(scene)
         if n == 0:
             raise ValueError("submit needs at least one track")
-        groups = _group_by_road(markings, n)
+        groups = _group_by_road(scene)
         if alone and self.may_run_inline(n) and len(groups) == 1 and self._idle():
-            ((road_markings, _),) = groups.values()
-            return self._run_inline(x, y, road_markings, finish)
+            return self._run_inline(scene, finish)
         loop = asyncio.get_running_loop()
-        job = _Job(x=x, y=y, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
+        job = _Job(scene=scene, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
         now = time.monotonic()
         pieces = [
             _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now) for key, (m, rows) in groups.items()
@@ -218,17 +224,18 @@ class Batcher:
         with self._cond:
             return not self._closed and not self._queue and self._busy_workers == 0
 
-    def _run_inline(
-        self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None, finish: Callable[[Predictions], T]
-    ) -> T:
-        """The worker's steps (predict, then finish) on the caller's thread, with the same metrics."""
+    def _run_inline(self, scene: Scene, finish: Callable[[Predictions], T]) -> T:
+        """The worker's steps (surroundings, predict, then finish) on the caller's thread, with the
+        same metrics. scene: on one road."""
         self.metrics.stage_seconds.labels("queue_wait").observe(0.0)
-        self.metrics.batch_tracks.observe(len(x))
+        self.metrics.batch_tracks.observe(len(scene))
         try:
-            with self.metrics.stage("inference"):
-                predictions = self._predict(x, y, markings)
+            with self.metrics.stage("inference"):  # the surroundings are features: timed with the networks
+                neighbours = self._neighbours(scene) if self._neighbours is not None else None
+                markings = scene.markings if scene.track_markings is None else scene.track_markings[0]
+                predictions = self._predict(scene.x, scene.y, markings, neighbours)
         except Exception:
-            logger.exception("predict failed on a batch of %d tracks", len(x))
+            logger.exception("predict failed on a batch of %d tracks", len(scene))
             raise
         try:
             with self.metrics.stage("serialise"):
@@ -301,17 +308,20 @@ class Batcher:
             if not piece.job.failed:
                 groups.setdefault(piece.road_key, []).append(piece)
         for pieces in groups.values():
-            x = np.concatenate([p.job.x[p.rows] for p in pieces])
-            y = np.concatenate([p.job.y[p.rows] for p in pieces])
-            self.metrics.batch_tracks.observe(len(x))
-            try:
-                with self.metrics.stage("inference"):
-                    predictions = self._predict(x, y, pieces[0].markings)
-            except Exception as exc:
-                logger.exception("predict failed on a batch of %d tracks", len(x))
-                for p in pieces:
-                    self._fail(p.job, exc)
-                continue
+            with self.metrics.stage("inference"):  # the surroundings are features: timed with the networks
+                pieces, neighbours = self._with_neighbours(pieces)
+                if not pieces:
+                    continue
+                x = np.concatenate([p.job.scene.x[p.rows] for p in pieces])
+                y = np.concatenate([p.job.scene.y[p.rows] for p in pieces])
+                self.metrics.batch_tracks.observe(len(x))
+                try:
+                    predictions = self._predict(x, y, pieces[0].markings, neighbours)
+                except Exception as exc:
+                    logger.exception("predict failed on a batch of %d tracks", len(x))
+                    for p in pieces:
+                        self._fail(p.job, exc)
+                    continue
             offset = 0
             for p in pieces:
                 rows, span = p.rows, slice(offset, offset + len(p.rows))
@@ -338,6 +348,42 @@ class Batcher:
                 if done:
                     self._complete(job)
 
+    def _with_neighbours(self, pieces: list[_Piece]) -> tuple[list[_Piece], np.ndarray | None]:
+        """(the pieces still to predict, the rows of their jobs' surroundings stacked in piece order,
+        or None for a model without them). A job whose surroundings cannot be computed fails alone.
+        Its pieces are then dropped (the job answers with the error), the others predicted."""
+        if self._neighbours is None:
+            return pieces, None
+        kept, rows = [], []
+        for p in pieces:
+            neighbours = self._job_neighbours(p.job)
+            if p.job.failed:  # here, or meanwhile through another piece of it
+                continue
+            kept.append(p)
+            rows.append(None if neighbours is None else neighbours[p.rows])
+        if not rows or any(r is None for r in rows):
+            return kept, None
+        return kept, np.concatenate(rows)
+
+    def _job_neighbours(self, job: _Job) -> np.ndarray | None:
+        """The job's surroundings, computed once over its whole scene: a split job's pieces may reach
+        two workers at once, and the second waits for the first's result rather than computing it
+        again (on pieces, it would also miss the vehicles of the other pieces). None if the job
+        failed, or if the function gave None (a model without surroundings). A failure fails the job
+        before the lock is released, so that a piece waiting for it finds the job failed rather than
+        trying again."""
+        assert self._neighbours is not None
+        if job.neighbours is not None:  # set once and never changed: no lock needed to read it
+            return job.neighbours
+        with job.neighbours_lock:
+            if job.neighbours is None and not job.failed:
+                try:
+                    job.neighbours = self._neighbours(job.scene)
+                except Exception as exc:
+                    logger.exception("surroundings failed on a scene of %d tracks", len(job.scene))
+                    self._fail(job, exc)
+            return job.neighbours
+
     def _complete(self, job: _Job) -> None:
         assert job.time_s is not None
         predictions = Predictions(
@@ -360,14 +406,14 @@ class Batcher:
         _resolve(job, None, exc)
 
 
-def _group_by_road(
-    markings: Sequence[np.ndarray | None] | None, n: int
-) -> dict[bytes | None, tuple[np.ndarray | None, np.ndarray]]:
-    """{road key: (markings, row indices)} for n tracks; equal markings share a key."""
-    if markings is None:
-        return {None: (None, np.arange(n))}
+def _group_by_road(scene: Scene) -> dict[bytes | None, tuple[np.ndarray | None, np.ndarray]]:
+    """{road key: (markings, row indices)} of a scene's tracks; equal markings share a key, so that
+    pieces of one road from different jobs (REST and stream alike) share a batch."""
+    if scene.track_markings is None:
+        m = scene.markings
+        return {None if m is None else m.tobytes(): (m, np.arange(len(scene)))}
     groups: dict[bytes | None, tuple[np.ndarray | None, list[int]]] = {}
-    for i, m in enumerate(markings):
+    for i, m in enumerate(scene.track_markings):
         key = None if m is None else m.tobytes()
         groups.setdefault(key, (m, []))[1].append(i)
     return {key: (m, np.asarray(rows)) for key, (m, rows) in groups.items()}

@@ -1,9 +1,11 @@
 """The dual-LSTM predictor on ONNX Runtime: histories in, intention probabilities and modes out.
 
 No web framework here: the REST and WebSocket handlers, the benchmark's and the evaluation's
-callers all go through `Predictor.predict`. The order inside is the paper's: the intention
-network first, then each intention's target lane through the core, then the trajectory network
-once per intention (one batch of at most 3 N), then positions by eq. 9-11.
+callers all go through `Predictor.predict` (the service's batcher with each scene's surroundings
+from `scene_neighbours`; a caller with one whole scene may call `predict_scene`). The order inside
+is the paper's: the intention network first, then each intention's target lane through the core,
+then the trajectory network once per intention (one batch of at most 3 N), then positions by
+eq. 9-11.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import onnxruntime as ort
 
 from app.core import contract, features, kinematics, road, surroundings
 from app.core.manifest import ManifestError, load_manifest
+from app.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,20 @@ class PredictionPipeline:
         """True if the networks see the surrounding vehicles: callers then pass surroundings
         (app.core.surroundings.scene_surroundings); without them every track is alone."""
         return contract.uses_surroundings(self.feature_names)
+
+    def scene_neighbours(self, scene: Scene) -> np.ndarray | None:
+        """(N, HISTORY_STEPS, N_SURROUNDING) float32 surroundings of the scene's N predicted tracks
+        among all its vehicles (Scene.surroundings), for `predict`'s neighbours; None for a model
+        that does not use them, which is then spared computing them."""
+        return scene.surroundings(self.default_markings) if self.uses_surroundings else None
+
+    def predict_scene(self, scene: Scene) -> Predictions:
+        """Predicts a scene's tracks: `predict` with the scene's road and, for a model that uses them,
+        its surroundings. Not for a scene on several roads (Scene.track_markings: the batcher
+        predicts each road apart): ValueError."""
+        if scene.track_markings is not None:
+            raise ValueError("a scene whose tracks are on different roads is predicted one road at a time")
+        return self.predict(scene.x, scene.y, scene.markings, self.scene_neighbours(scene))
 
     def predict(
         self,

@@ -3,6 +3,8 @@
 Coordinates are those of the core: x lateral (m, growing to the right, road-aligned frame), y
 longitudinal (m, direction of travel), one sample every DT_S s, oldest first; or, with a `road`
 (Road), world positions that app/world.py converts. Every request model forbids unknown fields.
+A request's tracks and context are one scene (app/scene.py): one road, every history ending at the
+same instant.
 Responses are built straight from numpy (app/render.py) for speed; these models document them
 and the tests check that what is sent validates against them.
 """
@@ -49,6 +51,18 @@ LaneMarkings = Annotated[
         description="Lateral positions of the lane lines in m, strictly increasing (leftmost first).",
     ),
 ]
+ContextHistory = Annotated[
+    list[Position],
+    Field(
+        min_length=1,
+        max_length=HISTORY_STEPS,
+        description=(
+            f"1 to {HISTORY_STEPS} positions in m, one every {DT_S} s, oldest first, the last one at the same "
+            "instant as the last position of the request's tracks (now): a vehicle seen for less than "
+            f"{HISTORY_STEPS * DT_S:g} s sends what it has."
+        ),
+    ),
+]
 WorldPoint = Annotated[tuple[Position, Position], Field(description="[x, y] in m, in the world frame.")]
 Horizon = Annotated[list[float], Field(min_length=HORIZON_STEPS, max_length=HORIZON_STEPS)]
 IntentionName = Literal[INTENTIONS]  # type: ignore[valid-type]  # the contract's classes, in order
@@ -81,6 +95,20 @@ def _example_world() -> tuple[list[list[float]], list[float], list[float]]:
 EXAMPLE_REFERENCE_LINE, EXAMPLE_WORLD_X, EXAMPLE_WORLD_Y = _example_world()
 
 
+def _example_context() -> dict[str, Any]:
+    """A vehicle 25 m ahead of the example car in its lane, slower (13 m/s), seen for the last second."""
+    steps = 10
+    y0 = EXAMPLE_Y[-1] + 25.0 - 13.0 * DT_S * (steps - 1)
+    return {
+        "track_id": "840",
+        "x": [round(5.6 - 0.002 * k, 3) for k in range(steps)],
+        "y": [round(y0 + 13.0 * DT_S * k, 3) for k in range(steps)],
+    }
+
+
+EXAMPLE_CONTEXT = _example_context()
+
+
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -93,7 +121,23 @@ class TrackHistory(_Request):
     y: History = Field(description="Longitudinal positions in m (road-aligned), or world y with a request's road.")
     lane_markings: LaneMarkings | None = Field(
         default=None,
-        description="The road this track is on; default: the model's road (see /v1/model). Not with a road.",
+        description=(
+            "The road this track is on; default: the model's road (see /v1/model). Not with a road. With context, "
+            "or for a model that sees the surrounding vehicles, the request is one scene: every track's road must "
+            "be the same (given or not, the same lines); a request for another road goes apart."
+        ),
+    )
+
+
+class ContextTrack(_Request):
+    """A vehicle that is only a surrounding: seen by the model beside the tracks, not predicted."""
+
+    track_id: TrackId = Field(
+        description="Caller's id of the vehicle, distinct from every track's and context track's."
+    )
+    x: ContextHistory = Field(description="Lateral positions in m (road-aligned), or world x with a request's road.")
+    y: ContextHistory = Field(
+        description="Longitudinal positions in m (road-aligned), or world y with a request's road; as many as x."
     )
 
 
@@ -142,6 +186,10 @@ class PredictRequest(_Request):
                     "tracks": [{"track_id": "831", "x": EXAMPLE_WORLD_X, "y": EXAMPLE_WORLD_Y}],
                     "road": {"reference_line": EXAMPLE_REFERENCE_LINE, "lane_markings": EXAMPLE_MARKINGS},
                 },
+                {
+                    "tracks": [{"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}],
+                    "context": [EXAMPLE_CONTEXT],
+                },
             ]
         },
     )
@@ -156,6 +204,19 @@ class PredictRequest(_Request):
             "y are world positions, per-track lane_markings are refused, and the answer's positions are world "
             "positions; tracks on another road (the opposite carriageway) go in a request of their own. Without "
             "it, the road-aligned contract holds."
+        ),
+    )
+    context: list[ContextTrack] = Field(
+        default=[],
+        description=(
+            "Optional: vehicles that are surroundings only, not predicted (answered with nothing): for a model that "
+            "sees the surrounding vehicles (its /v1/model `contract.features` include the neighbour slots), the "
+            "leaders and followers around each track. The tracks are each other's surroundings too, so context "
+            f"is for the vehicles not predicted: seen for less than {HISTORY_STEPS * DT_S:g} s, or not of interest. "
+            "They lie on the tracks' road (their lane_markings, road.lane_markings, or the model's road), in the "
+            "request's coordinates, and end at the same instant as the tracks' histories. At most "
+            "max_tracks_per_request (default 1,024), counted apart from the tracks. A model without "
+            "surroundings accepts and ignores them, after the same checks."
         ),
     )
 
@@ -190,7 +251,13 @@ class StreamFrame(_Request):
     )
 
     t: Annotated[float, Field(strict=True, allow_inf_nan=False, description="Sensor time of the frame, s.")]
-    tracks: list[StreamTrack] = Field(description="May be empty (no vehicle in sight).")
+    tracks: list[StreamTrack] = Field(
+        description=(
+            "May be empty (no vehicle in sight). The frame's tracks are one scene: for a model that sees the "
+            "surrounding vehicles, each is every other's neighbour, those still warming up included from their "
+            "first frame on."
+        )
+    )
     lane_markings: LaneMarkings | None = Field(
         default=None, description="Sent once, kept for the connection until sent again. Not with a road."
     )
@@ -320,7 +387,9 @@ class StreamAnswer(BaseModel):
     predictions: list[TrackPrediction] = Field(
         description=f"Tracks of this frame with a full {HISTORY_STEPS}-step window, in frame order."
     )
-    warming_up: list[str] = Field(description="Tracks of this frame still filling their window.")
+    warming_up: list[str] = Field(
+        description="Tracks of this frame still filling their window (not predicted; neighbours of the others)."
+    )
 
 
 class ErrorDetail(BaseModel):

@@ -30,13 +30,15 @@ from starlette.types import Scope
 from app import render, security, world
 from app.admission import AdmissionMiddleware, RequestsInFlight
 from app.batcher import Batcher
-from app.core.contract import HISTORY_STEPS, contract_mismatches
+from app.core.contract import HISTORY_STEPS, contract_mismatches, uses_surroundings
 from app.core.manifest import Manifest
 from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
 from app.metrics import Metrics, MetricsMiddleware
 from app.predictor import Predictions, Predictor
 from app.processes import ProcessGroup
+from app.scene import Scene
 from app.schemas import (
+    EXAMPLE_CONTEXT,
     EXAMPLE_MARKINGS,
     EXAMPLE_X,
     EXAMPLE_Y,
@@ -59,7 +61,10 @@ WS_CLOSE_TRY_AGAIN_LATER = 1013  # RFC 6455 registry: the server cannot take the
 
 
 class PredictorLike(Protocol):
-    """What the service needs of a predictor (app.predictor.Predictor, or a test double)."""
+    """What the service needs of a predictor (app.predictor.Predictor, or a test double).
+
+    scene_neighbours is called only for a model whose manifest's features see the surrounding
+    vehicles (contract.uses_surroundings); a double of any other model may leave it out."""
 
     manifest: Manifest
     default_markings: np.ndarray
@@ -70,7 +75,15 @@ class PredictorLike(Protocol):
     @property
     def version(self) -> str: ...
 
-    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None) -> Predictions: ...
+    def predict(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        markings: np.ndarray | None = None,
+        neighbours: np.ndarray | None = None,
+    ) -> Predictions: ...
+
+    def scene_neighbours(self, scene: Scene) -> np.ndarray | None: ...
 
 
 class Runtime:
@@ -85,6 +98,9 @@ class Runtime:
         self.requests_in_flight = RequestsInFlight(group)  # counted by AdmissionMiddleware
         self.predictor: PredictorLike | None = None
         self.batcher: Batcher | None = None
+        # The served model sees the surrounding vehicles: requests are then scenes on one road, and
+        # the stream keeps its warming-up tracks as context. Set with the predictor.
+        self.uses_surroundings = False
         self.not_ready_reason: str | None = "loading model"
         self._given = predictor
         self._load_task: asyncio.Task | None = None
@@ -148,8 +164,11 @@ class Runtime:
             self._refuse(f"model {predictor.name}/{predictor.version} breaks the contract: {'; '.join(problems)}")
             return
         s = self.settings
+        scene_model = uses_surroundings(predictor.manifest.contract["features"])
         batcher = Batcher(
             predictor.predict,
+            # Only a model that asks for them: the surroundings are not computed for any other.
+            neighbours=predictor.scene_neighbours if scene_model else None,
             workers=s.workers,
             max_batch_tracks=s.max_batch_tracks,
             max_wait_s=s.max_wait_ms / 1000.0,
@@ -161,6 +180,7 @@ class Runtime:
         )
         batcher.start()
         self.predictor, self.batcher, self.not_ready_reason = predictor, batcher, None
+        self.uses_surroundings = scene_model
         self.metrics.model_ready.set(1)
         self.metrics.model_info.labels(predictor.name, predictor.version).set(1)
         if self.group is not None:
@@ -334,6 +354,15 @@ PREDICT_BODY_DOC = {
                             ]
                         },
                     },
+                    "with_context": {
+                        "summary": "One track and a vehicle ahead of it seen for 1 s (context, not predicted)",
+                        "value": {
+                            "tracks": [
+                                {"track_id": "831", "x": EXAMPLE_X, "y": EXAMPLE_Y, "lane_markings": EXAMPLE_MARKINGS}
+                            ],
+                            "context": [EXAMPLE_CONTEXT],
+                        },
+                    },
                 },
             }
         },
@@ -362,17 +391,17 @@ async def predict(request: Request) -> Response:
     settings = runtime.settings
     body = await read_body(request, settings.max_body_bytes)
     with runtime.metrics.stage("validate"):
-        batch = parse_predict_request(body, runtime.default_markings, settings.max_tracks_per_request)
-    finish = partial(render.predict_response, runtime.model_ref, batch.track_ids)
-    if batch.road is not None:  # predicted in the road's frame, answered in the world's
-        finish = world.in_world(batch.road, finish)
+        scene = parse_predict_request(
+            body, runtime.default_markings, settings.max_tracks_per_request, runtime.uses_surroundings
+        )
+    finish = partial(render.predict_response, runtime.model_ref, scene.track_ids)
+    if scene.road is not None:  # predicted in the road's frame, answered in the world's
+        finish = world.in_world(scene.road, finish)
     content = await runtime.batcher.submit(
-        batch.x,
-        batch.y,
-        batch.markings,
+        scene,
         finish,
         # Only a request small enough to be inlined asks: alone() costs a turn of the event loop.
-        alone=runtime.batcher.may_run_inline(len(batch.x)) and await runtime.requests_in_flight.alone(),
+        alone=runtime.batcher.may_run_inline(len(scene)) and await runtime.requests_in_flight.alone(),
     )
     return Response(content, media_type="application/json")
 
@@ -387,7 +416,12 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         await websocket.close(code=WS_CLOSE_TRY_AGAIN_LATER)
         return
     assert runtime.batcher is not None
-    state = StreamState(runtime.default_markings, settings.max_tracks_per_stream, settings.stream_track_timeout_s)
+    state = StreamState(
+        runtime.default_markings,
+        settings.max_tracks_per_stream,
+        settings.stream_track_timeout_s,
+        with_context=runtime.uses_surroundings,
+    )
     session = StreamSession(state, runtime.batcher.submit, settings.max_ws_message_bytes)
     metrics = runtime.metrics
     metrics.open_streams.inc()
@@ -438,6 +472,13 @@ of travel), {HISTORY_STEPS} steps at 10 Hz, oldest first. Errors always come as 
 **World coordinates**: with a `Road` (the request's `road`, or a stream connection's first frame's),
 positions in and out are world positions (m, y to the left of x as in ROS) on a curved road: the
 service places them along the road's reference line and back. See `Road` for what it must be.
+
+**Scenes**: the tracks of one request, and those of one stream frame, are one scene: one road,
+histories ending at the same instant. A model that sees the surrounding vehicles (`/v1/model`:
+`contract.features` with the neighbour slots) gives each track its leaders and followers in its own
+lane and the lanes beside it among the scene's other vehicles: the other tracks, a request's
+`context` (vehicles not predicted, seen for 1 to 50 steps), a stream's tracks still warming up.
+Other models accept `context` and ignore it.
 
 **WebSocket `/v1/stream`**: send one `StreamFrame` per sensor frame; each frame is answered, in
 order, with a `StreamAnswer` (predictions for tracks with a full window, the others listed as

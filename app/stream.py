@@ -13,13 +13,19 @@ than 10 Hz. The window is therefore read off the samples by linear interpolation
 t_last - (HISTORY_STEPS - 1 - k) * DT_S; with frames exactly DT_S apart this returns the samples
 themselves. A track is ready once its samples span HISTORY_STEPS steps (half a step of tolerance),
 i.e. from its 50th frame at 10 Hz.
+
+Each frame's tracks are one scene (app/scene.py): the ready ones are predicted, and for a model that
+sees the surrounding vehicles the ones still warming up are its context from their first frame on,
+read off the same grid (NaN at the steps before their first sample, with the same half step of
+tolerance as a ready window's oldest step). Tracks not in the frame are not in its scene: a vehicle
+missed by the sensor is a missing neighbour.
 """
 
 from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +36,7 @@ from app.core.contract import DT_S, HISTORY_STEPS
 from app.errors import InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
 from app.predictor import Predictions
 from app.render import stream_answer
+from app.scene import Scene
 from app.schemas import StreamFrame
 from app.validation import check_markings, parse_stream_frame
 from app.world import WorldRoad, check_road, in_world, samples_to_road
@@ -75,6 +82,10 @@ class FrameUpdate:
     warming_up: list[str]  # ids of this frame's tracks still filling their window
     rejected: list[ServiceError]  # per-track problems; those tracks were left out of the frame
     dropped: list[str]  # tracks dropped for not being seen for longer than the timeout
+    # With context only (StreamState's with_context), else (0, HISTORY_STEPS): the warming-up
+    # tracks' samples on the same grid, in warming_up order, NaN before each track's first sample.
+    context_x: np.ndarray  # (W, HISTORY_STEPS) m
+    context_y: np.ndarray  # (W, HISTORY_STEPS) m
 
 
 class StreamState:
@@ -87,8 +98,12 @@ class StreamState:
         track_timeout_s: float,
         steps: int = HISTORY_STEPS,
         dt_s: float = DT_S,
+        with_context: bool = False,
     ):
+        """with_context: read the warming-up tracks' grids too (FrameUpdate.context_x, context_y),
+        for a model that sees the surrounding vehicles; any other is spared the interpolation."""
         self.default_markings = default_markings  # (M,) m, the model's road
+        self.with_context = with_context
         self.road: np.ndarray | None = None  # (M,) m once the client sent lane markings
         self.world: WorldRoad | None = None  # the road in world coordinates, once the first frame set it
         self.max_tracks = max_tracks
@@ -150,6 +165,8 @@ class StreamState:
         windows_x: list[np.ndarray] = []
         windows_y: list[np.ndarray] = []
         warming_up: list[str] = []
+        context_x: list[np.ndarray] = []
+        context_y: list[np.ndarray] = []
         rejected: list[ServiceError] = []
         # One vectorised check for the whole frame; check_on_road only words the reason.
         xs = np.fromiter((sample.x for sample in frame.tracks), np.float64, len(frame.tracks))
@@ -187,16 +204,28 @@ class StreamState:
                     continue
                 track = self._tracks[tid] = _Track()
             track.add(frame.t, *(positions[i] if self.world is not None else (sample.x, sample.y)), window_s)
-            if track.last_seen - track.t[0] >= window_s - 0.5 * self.dt_s:
-                ready.append(tid)
+            is_ready = track.last_seen - track.t[0] >= window_s - 0.5 * self.dt_s
+            if is_ready or self.with_context:
                 times = frame.t + self._offsets
                 # Arrays first: np.interp converts a deque itself, four times slower.
                 n = len(track.t)
                 sample_t = np.fromiter(track.t, np.float64, n)
-                windows_x.append(np.interp(times, sample_t, np.fromiter(track.x, np.float64, n)))
-                windows_y.append(np.interp(times, sample_t, np.fromiter(track.y, np.float64, n)))
+                grid_x = np.interp(times, sample_t, np.fromiter(track.x, np.float64, n))
+                grid_y = np.interp(times, sample_t, np.fromiter(track.y, np.float64, n))
+            if is_ready:
+                ready.append(tid)
+                windows_x.append(grid_x)
+                windows_y.append(grid_y)
             else:
                 warming_up.append(tid)
+                if self.with_context:
+                    # Not seen yet at the steps more than half a step before its first sample
+                    # (np.interp would hold the first value there).
+                    unseen = times < sample_t[0] - 0.5 * self.dt_s
+                    grid_x[unseen] = np.nan
+                    grid_y[unseen] = np.nan
+                    context_x.append(grid_x)
+                    context_y.append(grid_y)
 
         empty = np.empty((0, self.steps))
         return FrameUpdate(
@@ -207,6 +236,8 @@ class StreamState:
             warming_up=warming_up,
             rejected=rejected,
             dropped=dropped,
+            context_x=np.array(context_x) if context_x else empty,
+            context_y=np.array(context_y) if context_y else empty,
         )
 
     def _world_road(self, frame: StreamFrame) -> WorldRoad:
@@ -228,10 +259,8 @@ class StreamState:
         return check_road(frame.road, self.default_markings)
 
 
-Submit = Callable[
-    [np.ndarray, np.ndarray, Sequence[np.ndarray | None], Callable[[Predictions], bytes]], Awaitable[bytes]
-]
-"""Batcher.submit: x, y (R, HISTORY_STEPS) m, per-track markings, finish -> finish's result."""
+Submit = Callable[[Scene, Callable[[Predictions], bytes]], Awaitable[bytes]]
+"""Batcher.submit: a frame's scene, finish -> finish's result."""
 
 
 class StreamSession:
@@ -260,12 +289,16 @@ class StreamSession:
                 return stream_answer(t, ready, warming_up, predictions)
 
             world = self.state.world  # predicted in its road frame, answered in the world's
-            answer = await self.submit(
-                update.x,
-                update.y,
-                [self.state.road] * len(ready),  # None: the model's road, batched with REST tracks
-                finish if world is None else in_world(world, finish),
+            scene = Scene(
+                track_ids=tuple(ready),
+                x=update.x,
+                y=update.y,
+                markings=self.state.road,  # None: the model's road, batched with REST tracks
+                context_x=update.context_x,
+                context_y=update.context_y,
+                road=world,
             )
+            answer = await self.submit(scene, finish if world is None else in_world(world, finish))
             return errors + [answer], "ok"
         except ServiceError as exc:
             return [_error_json(exc)], exc.code

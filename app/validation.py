@@ -1,33 +1,23 @@
-"""Requests and stream frames from raw JSON to checked arrays, before anything is queued.
+"""Requests and stream frames from raw JSON to checked scenes, before anything is queued.
 
-Every track is checked here with the core's own functions (road.validate_markings,
-road.check_on_road) and the schema's finiteness bounds, so that one bad track is a 422 that names
-it and never reaches, let alone poisons, a shared inference batch.
+Every track and context track is checked here with the core's own functions
+(road.validate_markings, road.check_on_road) and the schema's finiteness bounds, so that one bad
+track is a 422 that names it and never reaches, let alone poisons, a shared inference batch. A
+request is one scene (app/scene.py): what cannot be one (tracks on different roads, once context or
+the model's surroundings make them each other's neighbours) is refused here too.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 from pydantic import ValidationError
 
 from app import world
 from app.core import road
+from app.core.contract import HISTORY_STEPS
 from app.errors import InvalidInput, TooManyTracks, from_validation_error
-from app.schemas import PredictRequest, StreamFrame
-
-
-@dataclass(frozen=True)
-class TrackBatch:
-    """N checked tracks of one request, in request order."""
-
-    track_ids: list[str]
-    x: np.ndarray  # (N, HISTORY_STEPS) m, lateral, oldest first, finite, on its road
-    y: np.ndarray  # (N, HISTORY_STEPS) m, longitudinal
-    markings: list[np.ndarray | None]  # per track: (M,) m validated, or None for the model's road
-    road: world.WorldRoad | None = None  # the request's road in world coordinates: x, y above are
-    # then its road frame, converted from the world positions, and answers go back to the world
+from app.scene import Scene
+from app.schemas import ContextTrack, PredictRequest, StreamFrame, TrackHistory
 
 
 def check_markings(values: list[float], field: str) -> np.ndarray:
@@ -38,31 +28,31 @@ def check_markings(values: list[float], field: str) -> np.ndarray:
         raise InvalidInput(f"{field}: {exc}", field=field) from exc
 
 
-def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks: int) -> TrackBatch:
-    """Parses and checks a POST /v1/predict body; raises InvalidInput (422) naming the bad field."""
+def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks: int, one_road: bool = False) -> Scene:
+    """Parses and checks a POST /v1/predict body into its scene; raises InvalidInput (422) naming the
+    bad field.
+
+    max_tracks: at most this many tracks, and apart from them at most this many context tracks.
+    one_road: the model sees the surrounding vehicles, so the tracks are each other's surroundings
+    and must share a road even without context (with context they must anyway).
+    """
     try:
         # Straight from bytes: pydantic-core parses and validates in one pass, about four times
         # faster than json.loads followed by validation on 1,024-track bodies.
         request = PredictRequest.model_validate_json(body)
     except ValidationError as exc:
         raise from_validation_error(exc) from exc
-    tracks = request.tracks
+    tracks, context = request.tracks, request.context
     if len(tracks) > max_tracks:
         raise TooManyTracks(f"tracks: {len(tracks)} tracks, at most {max_tracks} per request", field="tracks")
-
-    first_index: dict[str, int] = {}
-    for i, track in enumerate(tracks):
-        if track.track_id in first_index:
-            raise InvalidInput(
-                f"tracks[{i}].track_id: duplicate track_id {track.track_id!r} "
-                f"(first at tracks[{first_index[track.track_id]}])",
-                field=f"tracks[{i}].track_id",
-                track_id=track.track_id,
-            )
-        first_index[track.track_id] = i
-
+    if len(context) > max_tracks:
+        raise TooManyTracks(
+            f"context: {len(context)} context tracks, at most {max_tracks} per request (apart from the tracks)",
+            field="context",
+        )
+    _check_ids(tracks, context)
     if request.road is not None:
-        return _world_batch(request, default_markings)
+        return _world_scene(request, default_markings)
 
     # Validate each distinct road once; requests normally carry one road for all tracks or none.
     roads: dict[tuple[float, ...], np.ndarray] = {}
@@ -78,14 +68,101 @@ def parse_predict_request(body: bytes, default_markings: np.ndarray, max_tracks:
 
     x = np.array([track.x for track in tracks], dtype=np.float64)
     y = np.array([track.y for track in tracks], dtype=np.float64)
-    track_ids = [t.track_id for t in tracks]
+    track_ids = tuple(t.track_id for t in tracks)
     _check_on_road(x, markings, default_markings, track_ids)
-    return TrackBatch(track_ids=track_ids, x=x, y=y, markings=markings)
+    first = markings[0]
+    if all(m is first for m in markings):  # one road, the usual case (equal markings are one array)
+        scene_markings = first
+    elif one_road or context:
+        scene_markings = _one_road(tracks, markings, default_markings, "with context" if context else None)
+    else:  # a model without surroundings, no context: tracks of several roads, batched road by road
+        return Scene(track_ids=track_ids, x=x, y=y, track_markings=tuple(markings))
+    if not context:
+        return Scene(track_ids=track_ids, x=x, y=y, markings=scene_markings)
+    context_x, context_y = _context_grid(context)
+    on = default_markings if scene_markings is None else scene_markings
+    if road.off_road(context_x, on).any():  # NaN (not seen yet) is never off the road
+        _refuse_off_road_context(context_x, on, context)
+    return Scene(track_ids=track_ids, x=x, y=y, markings=scene_markings, context_x=context_x, context_y=context_y)
 
 
-def _world_batch(request: PredictRequest, default_markings: np.ndarray) -> TrackBatch:
-    """The tracks of a request with a road: world histories into the road's frame (app/world.py)."""
-    tracks = request.tracks
+def _check_ids(tracks: list[TrackHistory], context: list[ContextTrack]) -> None:
+    """Every track_id once in a request, tracks and context together: a vehicle is predicted or
+    context, never both."""
+    first_index: dict[str, int] = {}
+    for i, track in enumerate(tracks):
+        if track.track_id in first_index:
+            raise InvalidInput(
+                f"tracks[{i}].track_id: duplicate track_id {track.track_id!r} "
+                f"(first at tracks[{first_index[track.track_id]}])",
+                field=f"tracks[{i}].track_id",
+                track_id=track.track_id,
+            )
+        first_index[track.track_id] = i
+    context_index: dict[str, int] = {}
+    for i, track in enumerate(context):
+        tid = track.track_id
+        if tid in first_index or tid in context_index:
+            first = f"tracks[{first_index[tid]}]" if tid in first_index else f"context[{context_index[tid]}]"
+            raise InvalidInput(
+                f"context[{i}].track_id: duplicate track_id {tid!r} (first at {first}): a vehicle is either "
+                "predicted (tracks) or context",
+                field=f"context[{i}].track_id",
+                track_id=tid,
+            )
+        context_index[tid] = i
+
+
+def _one_road(
+    tracks: list[TrackHistory], markings: list[np.ndarray | None], default_markings: np.ndarray, why: str | None
+) -> np.ndarray | None:
+    """The one road of tracks whose markings are not all the same array: equal values (the model's
+    road given explicitly beside tracks without lane_markings) are one road; the first track on
+    another is refused. Returns the markings to predict them on (None: the model's)."""
+    first = default_markings if markings[0] is None else markings[0]
+    for i, m in enumerate(markings):
+        if not np.array_equal(default_markings if m is None else m, first):
+            reason = why or "for this model, which sees the surrounding vehicles"
+            raise InvalidInput(
+                f"tracks[{i}].lane_markings: not the road of tracks[0]; the tracks of a request {reason} are one "
+                "scene, on one road: send the tracks of another road in a request of their own",
+                field=f"tracks[{i}].lane_markings",
+                track_id=tracks[i].track_id,
+            )
+    return next((m for m in markings if m is not None), None)
+
+
+def _context_grid(context: list[ContextTrack]) -> tuple[np.ndarray, np.ndarray]:
+    """(C, HISTORY_STEPS) x, y m of the context tracks on the tracks' grid: each one's positions end
+    at the last step (now), NaN before. Refuses x and y of different lengths, naming y."""
+    context_x = np.full((len(context), HISTORY_STEPS), np.nan)
+    context_y = np.full((len(context), HISTORY_STEPS), np.nan)
+    for i, track in enumerate(context):
+        n = len(track.x)
+        if len(track.y) != n:
+            raise InvalidInput(
+                f"context[{i}].y: {len(track.y)} positions, x has {n}: one y per x",
+                field=f"context[{i}].y",
+                track_id=track.track_id,
+            )
+        context_x[i, HISTORY_STEPS - n :] = track.x
+        context_y[i, HISTORY_STEPS - n :] = track.y
+    return context_x, context_y
+
+
+def _refuse_off_road_context(context_x: np.ndarray, markings: np.ndarray, context: list[ContextTrack]) -> None:
+    """Raises InvalidInput naming the first context track with a position off the road."""
+    i = int(np.flatnonzero(road.off_road(context_x, markings).any(axis=1))[0])
+    try:
+        road.check_on_road(np.asarray(context[i].x), markings)  # raises, wording the position
+    except road.RoadGeometryError as exc:
+        raise InvalidInput(f"context[{i}].x: {exc}", field=f"context[{i}].x", track_id=context[i].track_id) from exc
+    raise AssertionError("off_road and check_on_road disagree")  # pragma: no cover
+
+
+def _world_scene(request: PredictRequest, default_markings: np.ndarray) -> Scene:
+    """The scene of a request with a road: world histories into the road's frame (app/world.py)."""
+    tracks, context = request.tracks, request.context
     for i, track in enumerate(tracks):
         if track.lane_markings is not None:
             raise InvalidInput(
@@ -96,15 +173,28 @@ def _world_batch(request: PredictRequest, default_markings: np.ndarray) -> Track
     road_ = world.check_road(request.road, default_markings)
     x = np.array([track.x for track in tracks], dtype=np.float64)
     y = np.array([track.y for track in tracks], dtype=np.float64)
-    track_ids = [t.track_id for t in tracks]
-    lateral, longitudinal = world.histories_to_road(road_, x, y, default_markings, track_ids)
-    return TrackBatch(
-        track_ids=track_ids, x=lateral, y=longitudinal, markings=[road_.markings] * len(tracks), road=road_
+    track_ids = tuple(t.track_id for t in tracks)
+    lateral, longitudinal = world.histories_to_road(road_, x, y, default_markings, list(track_ids))
+    if not context:
+        return Scene(track_ids=track_ids, x=lateral, y=longitudinal, markings=road_.markings, road=road_)
+    context_x, context_y = _context_grid(context)
+    context_ids = [t.track_id for t in context]
+    context_x, context_y = world.histories_to_road(
+        road_, context_x, context_y, default_markings, context_ids, "context"
+    )
+    return Scene(
+        track_ids=track_ids,
+        x=lateral,
+        y=longitudinal,
+        markings=road_.markings,
+        context_x=context_x,
+        context_y=context_y,
+        road=road_,
     )
 
 
 def _check_on_road(
-    x: np.ndarray, markings: list[np.ndarray | None], default_markings: np.ndarray, track_ids: list[str]
+    x: np.ndarray, markings: list[np.ndarray | None], default_markings: np.ndarray, track_ids: tuple[str, ...]
 ) -> None:
     """Every history on its road (core check), naming the first track that is not."""
     first = markings[0]

@@ -64,28 +64,45 @@ def check_road(road: Road, default_markings: np.ndarray, field: str = "road") ->
 
 
 def histories_to_road(
-    road: WorldRoad, x: np.ndarray, y: np.ndarray, default_markings: np.ndarray, track_ids: list[str]
+    road: WorldRoad,
+    x: np.ndarray,
+    y: np.ndarray,
+    default_markings: np.ndarray,
+    track_ids: list[str],
+    field: str = "tracks",
 ) -> tuple[np.ndarray, np.ndarray]:
     """World histories x, y (N, T) m as (lateral, longitudinal) (N, T) m in the road frame.
 
-    Raises InvalidInput for the first position that has no road position or lies off the road:
-    naming `road.reference_line` when the line is at fault (it does not reach that far, or
-    overlaps itself there), else `tracks[i]`; track_id is set either way."""
-    points = road.line.to_road(x, y)
+    NaN positions (a context track's steps before it was seen, field "context") stay NaN. Raises
+    InvalidInput for the first position that has no road position or lies off the road: naming
+    `road.reference_line` when the line is at fault (it does not reach that far, or overlaps
+    itself there), else `{field}[i]`; track_id is set either way, and the step is counted in the
+    positions the client sent."""
+    seen = np.isfinite(x) & np.isfinite(y)
+    if seen.all():  # every track's whole history: no copies
+        points = road.line.to_road(x, y)
+        d, s, status = points.d, points.s, points.status
+    else:
+        flat = road.line.to_road(x[seen], y[seen])
+        d, s = np.full(x.shape, np.nan), np.full(x.shape, np.nan)
+        status = np.full(x.shape, INSIDE, dtype=flat.status.dtype)
+        d[seen], s[seen], status[seen] = flat.d, flat.s, flat.status
     markings = default_markings if road.markings is None else road.markings
-    bad = points.status != INSIDE
-    bad |= road_geometry.off_road(points.d, markings)
+    bad = status != INSIDE
+    bad |= road_geometry.off_road(d, markings)  # False where d is NaN: unseen, or refused just above
     if bad.any():
         i, k = (int(v) for v in np.argwhere(bad)[0])
-        message, at_fault = _refusal(road, points.d[i, k], float(x[i, k]), float(y[i, k]), markings)
-        field = "road.reference_line" if at_fault else f"tracks[{i}]"
-        subject = f"tracks[{i}] at step {k}" if at_fault else f"step {k}"
+        message, at_fault = _refusal(road, d[i, k], float(x[i, k]), float(y[i, k]), markings)
+        step = k - int(np.count_nonzero(~seen[i]))  # seen steps are a suffix: the index in what was sent
+        where = f"{field}[{i}]"
+        refused = "road.reference_line" if at_fault else where
+        subject = f"{where} at step {step}" if at_fault else f"step {step}"
         raise InvalidInput(
-            f"{field}: {subject}, ({x[i, k]:.2f}, {y[i, k]:.2f}) m, {message}",
-            field=field,
+            f"{refused}: {subject}, ({x[i, k]:.2f}, {y[i, k]:.2f}) m, {message}",
+            field=refused,
             track_id=track_ids[i],
         )
-    return points.d, points.s
+    return d, s
 
 
 def samples_to_road(

@@ -200,10 +200,10 @@ class SlowPredictor:
         self.name, self.version = inner.name, inner.version
         self.entered, self.gate = threading.Event(), threading.Event()
 
-    def predict(self, x, y, markings=None):
+    def predict(self, x, y, markings=None, neighbours=None):
         self.entered.set()
         self.gate.wait(30.0)
-        return self.inner.predict(x, y, markings)
+        return self.inner.predict(x, y, markings, neighbours)
 
 
 def test_full_queue_answers_503_with_retry_after_at_once(make_client, predictor, make_history, wait_until):
@@ -245,10 +245,10 @@ def test_full_queue_answers_503_with_retry_after_at_once(make_client, predictor,
 class FailingPredictor(SlowPredictor):
     """Raises for tracks whose last y is 666 m: a stand-in for a bug inside inference."""
 
-    def predict(self, x, y, markings=None):
+    def predict(self, x, y, markings=None, neighbours=None):
         if (y[:, -1] == 666.0).any():
             raise RuntimeError("inference bug")
-        return self.inner.predict(x, y, markings)
+        return self.inner.predict(x, y, markings, neighbours)
 
 
 def test_an_inference_failure_is_a_500_and_the_service_goes_on(make_client, predictor, make_history):

@@ -163,7 +163,7 @@ class RaisingPredictor:
         self.manifest, self.default_markings = real.manifest, real.default_markings
         self.name, self.version = real.name, real.version
 
-    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None):
+    def predict(self, x: np.ndarray, y: np.ndarray, markings: np.ndarray | None = None, neighbours=None):
         raise RuntimeError(f'Traceback (most recent call last):\n  File "{INTERNAL_PATH}", line 1')
 
 
