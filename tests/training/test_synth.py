@@ -2,7 +2,7 @@
 
 Three runs of a few simulated minutes each (about 30-45 s together on 2 cores): two with the
 same seed, to compare bytes, and one with position noise, to compare against the noise-free run.
-Each holds 4 minutes of the highD-like motorway (about 2 s of simulation), whose lateral motion
+Each holds 4 minutes of the highD-like motorway (about 6 s of simulation), whose lateral motion
 is checked against what highD's drivers do (../shared/data/highd).
 """
 
@@ -127,7 +127,7 @@ def test_motorway_is_three_lanes_of_3_75_m(motorway):
     np.testing.assert_allclose(motorway.road.markings, (0.0, 3.75, 7.5, 11.25))
     x = np.concatenate([t.x for t in motorway.tracks])
     assert 0.0 < x.min() and x.max() < 11.25
-    assert len(motorway.tracks) > 120  # a few minutes of traffic (149 in the default test run)
+    assert len(motorway.tracks) > 120  # a few minutes of traffic (268 in the default test run)
 
 
 @pytest.mark.slow

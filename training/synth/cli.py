@@ -47,7 +47,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--warmup-s",
         type=float,
         default=None,
-        help="override every regime's unrecorded warm-up, s (default: each regime's own, 240 s; motorway 90 s)",
+        help="override every regime's unrecorded warm-up, s (default: each regime's own, 240 s; motorway 150 s)",
     )
     parser.add_argument("--jobs", type=int, default=2, help="parallel simulations (at most one per regime)")
     parser.add_argument(

@@ -98,13 +98,18 @@ def congested(minutes: float = 30.0) -> Regime:
 
 def motorway(minutes: float = 20.0) -> Regime:
     """Like highD's free-flowing recordings (26-43 at location A, 120 km/h): 3 lanes, trucks keeping
-    right, demand rising from 2,100 to 3,600 veh/h (highD: 1,800-4,200 veh/h per direction in the
-    free-flowing recordings 01, 30, 36, 43)."""
+    right, demand rising from 2,940 to 5,040 veh/h (highD: 1,800-4,200 veh/h per direction in the
+    free-flowing recordings 01, 30, 36, 43; 3,500-4,200 in 30, 36, 43), of which 4,033 vehicles
+    enter in the default hour: a density of 13 vehicles per km and lane (highD 30, 36,
+    43: 10-12; the congested 26: 21-22)."""
     return Regime(
         name="free",
         minutes=minutes,
-        warmup_s=90.0,  # 1.5 km at the slowest trucks' 22 m/s: the road is full and mixed
-        mainline_veh_h=3000.0,
+        warmup_s=150.0,  # 2.5 km at the slowest trucks' 22 m/s: the road is full and mixed
+        # Inserted behind the last vehicle of a lane (MOTORWAY_DEPART_POS) the IDM drivers enter
+        # at speed, so this is the flow that reaches the segment (4,033 vehicles in the default
+        # hour); highD carries 3,500-4,200 veh/h per direction.
+        mainline_veh_h=4200.0,
         ramp_veh_h=0.0,
         exit_share=0.0,
         truck_share=0.20,  # highD: 0.15-0.23 per recording
@@ -135,6 +140,21 @@ class PopulationSize:
 
 def _fmt(value: float) -> str:
     return f"{value:.3f}"
+
+
+# s, the motorway drivers' desired time gap (the IDM's T). Near its desired speed the IDM keeps
+# far more than T (its free-road term), so the time gaps measured behind a leader are about twice
+# tau: with I-80's 0.8-1.6 s (cars) and 1.3-2.0 s (trucks) the twin's time gap was 1.46 / 2.19 s
+# at p10 / p50 against highD's 0.73 / 1.54 s; 0.3-0.9 and 0.9-1.5 give 0.76 / 1.67 s. Taus under
+# the 0.5 s action step are safe with the IDM (no collision, no teleport in the default hour); the
+# bound in _action_step is Krauss's.
+MOTORWAY_CAR_TAU_S = (0.3, 0.9)
+MOTORWAY_TRUCK_TAU_S = (0.9, 1.5)
+# SL2015 divides the gaps a change needs by lcAssertive: highD's changes go into lead / lag gaps
+# down to 2-5 m, the twin's needed 11-16 m. 1.2-2.4 (I-80's 0.8-1.6) shrinks the gaps at a change
+# while the rate of changes stays highD's; 1.5-3.0 and 2.0-4.0 raised it to 0.31-0.36 per
+# vehicle-km with the denser traffic.
+MOTORWAY_CAR_ASSERTIVE = (1.2, 2.4)
 
 
 def _action_step(rng: np.random.Generator, tau_s: float) -> str:
@@ -202,9 +222,9 @@ def _lateral(
 
 
 def _car_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) -> dict[str, str]:
-    tau = rng.uniform(0.8, 1.6)  # s, desired time headway
-    width = float(np.clip(rng.normal(1.8, 0.08), 1.6, 2.0))  # m
     german = regime.road == "motorway"
+    tau = rng.uniform(*(MOTORWAY_CAR_TAU_S if german else (0.8, 1.6)))  # s, desired time headway
+    width = float(np.clip(rng.normal(1.8, 0.08), 1.6, 2.0))  # m
     # Ranges are chosen around SUMO's defaults so that the mean driver is an ordinary one and the
     # tails are the timid and the assertive drivers that make real lane-change data varied.
     attrs = {
@@ -239,6 +259,7 @@ def _car_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) 
             # give 0.24 per vehicle-km in a 30 min run (2-4: 0.35), trucks still keeping right.
             lcSpeedGain=_fmt(rng.uniform(1.0, 2.5)),
             lcKeepRight=_fmt(rng.uniform(1.0, 2.5)),
+            lcAssertive=_fmt(rng.uniform(*MOTORWAY_CAR_ASSERTIVE)),
         )
     else:
         attrs.update(
@@ -255,7 +276,7 @@ def _car_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) 
 
 
 def _truck_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float) -> dict[str, str]:
-    tau = rng.uniform(1.3, 2.0)
+    tau = rng.uniform(*(MOTORWAY_TRUCK_TAU_S if regime.road == "motorway" else (1.3, 2.0)))
     width = 2.5
     attrs = {
         "vClass": "truck",
@@ -323,16 +344,20 @@ def _moto_profile(rng: np.random.Generator, regime: Regime, lane_width_m: float)
 def _idm(rng: np.random.Generator, family: str) -> dict[str, str]:
     """IDM parameters replacing Krauss's: accel a (m/s^2), decel b (m/s^2, the comfortable braking
     the IDM aims for, not its bound), delta the free-road exponent; no sigma (the IDM does not
-    dawdle). Ranges chosen with `trajpred compare` on 20-30 min motorway runs against highD: cars'
-    a of 0.6-1.6 m/s^2 give an a_y persistence of 0.67 / 0.31 at 1 / 3 s (highD 0.69 / 0.40);
-    0.8-1.8 left |a_y| at half of highD's, 0.4-1.0 raised the lane changes by 40 %."""
-    accel, decel = {"car": ((0.6, 1.6), (1.5, 3.0)), "truck": ((0.3, 0.7), (1.0, 2.0))}.get(
+    dawdle). Ranges chosen with `trajpred compare` on motorway runs against highD. On the sparse
+    motorway before the interaction calibration, cars' a of 0.6-1.6 m/s^2 gave an a_y persistence of
+    0.67 / 0.31 at 1 / 3 s (highD 0.69 / 0.40), 0.8-1.8 left |a_y| at half of highD's, 0.4-1.0
+    raised the lane changes by 40 %. In the denser traffic since (MOTORWAY_DEPART_POS) 0.6-1.6 held
+    only 0.66 / 0.22 and 0.4-1.0 gives 0.70 / 0.29 at highD's rate of changes (default hour)."""
+    accel, decel = {"car": ((0.4, 1.0), (1.5, 3.0)), "truck": ((0.3, 0.7), (1.0, 2.0))}.get(
         family, ((1.2, 2.2), (2.0, 3.0))
     )
     return {
         "carFollowModel": "IDM",
         "accel": _fmt(rng.uniform(*accel)),
         "decel": _fmt(rng.uniform(*decel)),
+        # delta 8 tightens the gaps near the desired speed a little (gap p50 -4 %) but cuts the
+        # a_y persistence at 3 s from 0.19 to 0.12 (15 min runs): kept at the IDM's 4.
         "delta": "4",
         "sigma": "0.000",
     }
@@ -378,6 +403,26 @@ of the road, as drivers about to exit would be; from anywhere they would have to
 five lanes in 800 m, and their weaving alone jams the road."""
 
 
+MOTORWAY_DEPART_POS = "last"
+"""Where motorway vehicles are inserted: behind the last vehicle of their lane. From the edge's
+start ('base') an IDM driver needs a gap long enough to enter at speed: of 1,066 vehicles due in
+16.5 min SUMO inserted 648, mostly at low speed (21 s lost each), so the road held 7 veh/km/lane
+whatever the demand, and followers kept twice highD's gaps."""
+
+MOTORWAY_TYPE_PARAMS = {
+    # SUMO's driver-state device: errors in the perceived gap and speed difference, an
+    # Ornstein-Uhlenbeck process scaled by 1 - awareness. The IDM alone has no noise; in the
+    # denser traffic its platoons cruise at |a_y| p50 0.06 m/s^2 (highD 0.23). Awareness 0.8 with
+    # noise 1.0 gives 0.09 in the default hour; 0.75 gave 0.13 but 1.6 x the abandoned manoeuvres
+    # (15 min runs), 0.3 gave 0.59 and seven times highD's lane changes.
+    "has.driverstate.device": "true",
+    "device.driverstate.errorNoiseIntensityCoefficient": "1.0",
+    "device.driverstate.initialAwareness": "0.8",
+    "device.driverstate.minAwareness": "0.8",
+}
+"""<param> children of every motorway vType (the I-80 regimes get none)."""
+
+
 def demand_factor(regime: Regime, t_s: float) -> float:
     """Multiplier of the regime's flows at simulated time t_s: constant through the warm-up, then
     linear from demand_start to demand_end over the recorded minutes."""
@@ -390,7 +435,8 @@ def _streams(regime: Regime) -> list[tuple[str, str, str, float]]:
     if regime.road == "motorway":
         cars = regime.mainline_veh_h * (1.0 - regime.truck_share)
         # Trucks are inserted in the right lane (SUMO lane 0), where highD's trucks drive; cars
-        # on the least occupied lanes, which the 500 m upstream sorts out before the segment.
+        # on the least occupied lanes, which the 500 m upstream sorts out before the segment
+        # ('random' lanes changed nothing measurable).
         return [
             ("motorway", FAMILY_MIX["car"], "free", cars),
             ("motorway", FAMILY_MIX["truck"], "0", regime.mainline_veh_h * regime.truck_share),
@@ -424,7 +470,9 @@ def write_routes(regime: Regime, path: Path, seed: int, end_s: float, layout: Ne
             if members:
                 mix = ET.SubElement(root, "vTypeDistribution", id=mix_id)
                 for type_id, _, attrs in members:
-                    ET.SubElement(mix, "vType", id=type_id, probability=f"{1.0 / len(members):.6f}", **attrs)
+                    vtype = ET.SubElement(mix, "vType", id=type_id, probability=f"{1.0 / len(members):.6f}", **attrs)
+                    for key, value in MOTORWAY_TYPE_PARAMS.items():
+                        ET.SubElement(vtype, "param", key=key, value=value)
     else:
         mix = ET.SubElement(root, "vTypeDistribution", id=DRIVER_MIX)
         for type_id, probability, attrs in profiles:
@@ -452,6 +500,7 @@ def write_routes(regime: Regime, path: Path, seed: int, end_s: float, layout: Ne
                 period=f"exp({rate:.6f})",  # Poisson arrivals: exponential gaps, mean 1 / rate s
                 departLane=depart_lane,
                 departSpeed="max",
+                **({"departPos": MOTORWAY_DEPART_POS} if regime.road == "motorway" else {}),
             )
     ET.indent(root)
     path = Path(path)

@@ -24,12 +24,13 @@ from the study segment's entry, growing in the direction of travel.
   and over, a ping-pong that real data does not show.
 
 The second layout (`motorway_layout`, kind "motorway") is a German motorway shaped like the highD
-recordings: one straight carriageway of 3 lanes of 3.75 m, no ramps, 500 m upstream to settle
-and a 900 m study segment (highD sees about 420 m; longer here so that a vehicle at 35 m/s stays
-in view for 25 s and gives whole 10 s windows). Edges: "up" (upstream) then "main".
+recordings: one straight carriageway of 3 lanes of 3.75 m, no ramps, 500 m upstream to settle,
+a 900 m study segment (highD sees about 420 m; longer here so that a vehicle at 35 m/s stays
+in view for 25 s and gives whole 10 s windows) and 1.1 km beyond it, so that the drivers in view
+are not yet near their route's end. Edges: "up" (upstream) then "main".
 
-    y (m): -500                     0                                 900   1000
-           |------- upstream -------|----------- main (recorded) -------|--end--|
+    y (m): -500                     0                                 900           2000
+           |------- upstream -------|----------- main (recorded) -------|---- end ----|
 """
 
 from __future__ import annotations
@@ -120,7 +121,11 @@ def motorway_layout() -> NetworkLayout:
         lane_width_m=MOTORWAY_LANE_WIDTH_M,
         upstream_start_m=-500.0,  # 15 s at 33 m/s: inserted vehicles reach their lanes and speeds
         study_length_m=900.0,
-        end_m=1000.0,  # vehicles leave at the end without braking; 100 m keeps the exit out of view
+        # Vehicles leave at the end without braking. SL2015 drivers near their route's end stop
+        # moving back to the right, so with the end 100 m past the segment the segment's last
+        # stretch saw almost only changes to the left (184 left / 27 right in a 15 min run);
+        # 1.1 km past it: 170 / 52 (highD 30, 36, 43: 361 / 394).
+        end_m=2000.0,
         # 120 km/h, the limit at highD's locations A (recordings 26-43): cars' desired speeds
         # scatter around it (demand.py); location B (recording 01) has none.
         speed_limit_ms=33.33,
