@@ -21,17 +21,15 @@ import pytest
 
 from app import service
 from app.errors import PayloadTooLarge
-from tests.service.test_e2e import Server
+from tests.service.real_server import Server, serving
 
 BIG = 22 * 1024 * 1024  # the reported case: 22 MB of JSON, over the 4 MiB default limit
 
 
 @pytest.fixture(scope="module")
 def server(untrained_model_dir, tmp_path_factory) -> Iterator[Server]:
-    s = Server(untrained_model_dir, tmp_path_factory.mktemp("body_limit") / "serve.log")
-    s.wait_ready()
-    yield s
-    s.stop()
+    with serving(untrained_model_dir, tmp_path_factory.mktemp("body_limit") / "serve.log") as s:
+        yield s
 
 
 def _big_json_body(size: int = BIG) -> bytes:

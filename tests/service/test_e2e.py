@@ -6,7 +6,6 @@ import json
 import signal
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import numpy as np
@@ -15,7 +14,7 @@ from websockets.sync.client import connect
 
 from app.core.contract import INTENTIONS
 from app.render import ANSWER_DECIMALS
-from benchmarks.server import ServerProcess, free_port, service_command
+from tests.service.real_server import Server, serving
 
 pytestmark = pytest.mark.slow
 
@@ -23,26 +22,10 @@ pytestmark = pytest.mark.slow
 PARITY_M = 1e-4 + 0.5 * 10.0**-ANSWER_DECIMALS
 
 
-class Server(ServerProcess):
-    """`trajpred serve` on model_dir as a child process, started at once; benchmarks.server does
-    the work (start, readiness, stop, a child that dies with the test run)."""
-
-    def __init__(self, model_dir: Path, log_path: Path, *options: str):
-        port = free_port()
-        super().__init__("trajpred serve", [*service_command(model_dir, port), *options], port, log_path)
-        self.start()
-
-    def output(self) -> str:
-        """Everything the server printed so far."""
-        return self.log_tail(lines=None)
-
-
 @pytest.fixture(scope="module")
 def server(untrained_model_dir, tmp_path_factory) -> Iterator[Server]:
-    s = Server(untrained_model_dir, tmp_path_factory.mktemp("e2e") / "serve.log")
-    s.wait_ready()
-    yield s
-    s.stop()
+    with serving(untrained_model_dir, tmp_path_factory.mktemp("e2e") / "serve.log") as s:
+        yield s
 
 
 def track(track_id: str, lane: int, speed: float, drift: float) -> dict:

@@ -22,7 +22,8 @@ from fastapi.testclient import TestClient
 from app.security import redact_paths
 from app.service import create_app
 from app.settings import Settings
-from tests.service.test_e2e import Server, track
+from tests.service.real_server import Server
+from tests.service.test_e2e import track
 
 
 def _truncate(path: Path) -> None:

@@ -21,8 +21,9 @@ import pytest
 from prometheus_client.multiprocess import MultiProcessCollector
 from websockets.sync.client import connect
 
-from benchmarks.server import ServerProcess, free_port, service_command
+from benchmarks.server import ServerProcess
 from tests.service.conftest import history
+from tests.service.real_server import Server
 
 pytestmark = pytest.mark.slow
 
@@ -30,10 +31,7 @@ PREDICT_COUNT = 'trajpred_http_requests_total{method="POST",route="/v1/predict",
 
 
 def start(model_dir: Path, log_dir: Path, processes: int, *options: str) -> ServerProcess:
-    port = free_port()
-    command = [*service_command(model_dir, port, processes), *options]
-    server = ServerProcess("trajpred serve", command, port, log_dir / "serve.log")
-    server.start()
+    server = Server(model_dir, log_dir / "serve.log", *options, processes=processes)
     server.wait_ready()
     return server
 

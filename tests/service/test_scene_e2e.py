@@ -11,7 +11,7 @@ import pytest
 from websockets.sync.client import connect
 
 from app.core.contract import DT_S, SCENE_FEATURE_NAMES
-from tests.service.test_e2e import Server
+from tests.service.real_server import Server, serving
 from tests.service.test_scene_stream import LAST, assert_same_predictions, in_frame, position, rest_body
 
 pytestmark = pytest.mark.slow
@@ -19,10 +19,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def scene_server(untrained_scene_model, tmp_path_factory) -> Iterator[Server]:
-    s = Server(untrained_scene_model[0], tmp_path_factory.mktemp("scene") / "serve.log")
-    s.wait_ready()
-    yield s
-    s.stop()
+    with serving(untrained_scene_model[0], tmp_path_factory.mktemp("scene") / "serve.log") as s:
+        yield s
 
 
 def test_the_served_model_declares_the_surroundings(scene_server):

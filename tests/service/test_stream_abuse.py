@@ -21,7 +21,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from tests.service.test_e2e import Server
+from tests.service.real_server import Server, serving
 
 
 def _frame(t: float, n: int, lane: int = 1) -> dict:
@@ -92,10 +92,8 @@ def _open_fds(pid: int) -> int:
 @pytest.fixture(scope="module")
 def server(untrained_model_dir, tmp_path_factory) -> Iterator[Server]:
     # One process, so that the pid whose memory and descriptors are watched is the one serving.
-    s = Server(untrained_model_dir, tmp_path_factory.mktemp("abuse") / "serve.log", "--processes", "1")
-    s.wait_ready()
-    yield s
-    s.stop()
+    with serving(untrained_model_dir, tmp_path_factory.mktemp("abuse") / "serve.log", processes=1) as s:
+        yield s
 
 
 NEVER_READ_S = 6.0
