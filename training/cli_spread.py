@@ -28,10 +28,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--calibration",
-        choices=("nll", "level"),
+        choices=("nll", "level", "student_t"),  # training.spread.CALIBRATION_RULES (which imports torch)
         default="nll",
         help="nll: per step and axis the factor of the best likelihood (default); level: the factor levelling "
-        "the 1- and 2-sigma coverage misses (narrower where errors have heavy tails)",
+        "the 1- and 2-sigma coverage misses (narrower where errors have heavy tails); student_t: answers' "
+        "sigma become Student-t scales, nu per step and axis in the manifest, so that both the 68.3 %% and "
+        "the 95.4 %% central intervals hold on the calibration windows (what trajpred train uses)",
     )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 

@@ -100,9 +100,10 @@ def anticipation_series(predictions: Predictions, event_windows, events) -> list
     return series
 
 
-def spread_metrics_of(predictions: Predictions, truth, cv: tuple[np.ndarray, np.ndarray], cv_sigma) -> dict:
+def spread_metrics_of(predictions: Predictions, truth, cv: tuple[np.ndarray, np.ndarray], cv_sigma, dof=None) -> dict:
     """training.spread_metrics' report of a model with spreads: truth the true future (x, y),
-    cv constant velocity's points (x, y), each (N, H) m; cv_sigma the spread fitted for it."""
+    cv constant velocity's points (x, y), each (N, H) m; cv_sigma the spread fitted for it;
+    dof the model's Student-t degrees of freedom (manifest Spread.dof), None for a Gaussian one."""
     assert predictions.sigma_x is not None and predictions.sigma_y is not None
     return spread_metrics.spread_report(
         predictions.probabilities,
@@ -113,6 +114,7 @@ def spread_metrics_of(predictions: Predictions, truth, cv: tuple[np.ndarray, np.
         truth[0],
         truth[1],
         (cv[0], cv[1], *cv_sigma),
+        dof=dof,
     )
 
 
@@ -183,13 +185,15 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_win
         cv_fit = baselines.constant_velocity(fit.x_hist, fit.y_hist)
         cv_sigma = spread_metrics.fitted_spread(fit.x_fut - cv_fit[0], fit.y_fut - cv_fit[1])
         cv = trajectories["constant_velocity"]
-        spread_result = spread_metrics_of(predictions, truth, cv, cv_sigma)
+        dof = predictor.manifest.spread.dof if predictor.manifest.spread else None
+        spread_result = spread_metrics_of(predictions, truth, cv, cv_sigma, dof)
         if changing.any():
             spread_result["lane_change_windows"] = spread_metrics_of(
                 _rows(predictions, changing),
                 (truth[0][changing], truth[1][changing]),
                 (cv[0][changing], cv[1][changing]),
                 cv_sigma,
+                dof,
             )
 
     event_predictions = predict_windows(predictor, event_windows)

@@ -26,7 +26,7 @@ from training.export import load_pytorch_networks, update_manifest, write_model_
 from training.model_dir import Revision, code_revision
 from training.prepare import NetworkInputs, network_inputs
 from training.report import render, write_report
-from training.spread import SpreadConfig, calibrate_scale, fit_spread_head, frozen_errors
+from training.spread import TRAIN_CALIBRATION_RULE, SpreadConfig, calibrate_scale, fit_spread_head, frozen_errors
 from training.train import EpochLog, TrainConfig, train_intention, train_trajectory
 
 REPORT_DIR = "report"
@@ -111,7 +111,11 @@ def train_and_export(
     intention_summary["prior_shift"] = calibration
     _progress(f"intention prior shift: alpha {calibration['alpha']} (val macro-F1 {calibration['val_macro_f1']})")
     trajectory_net, trajectory_summary = train_trajectory(inputs["train"], inputs["val"], config, log)
-    spread_summary = train_spread(trajectory_net, inputs["train"], inputs["val"], seed, log) if config.spread else None
+    spread_summary = (
+        train_spread(trajectory_net, inputs["train"], inputs["val"], seed, log, rule=TRAIN_CALIBRATION_RULE)
+        if config.spread
+        else None
+    )
     ablation_net, ablation_summary = train_trajectory(inputs["train"], inputs["val"], config, log, with_intention=False)
 
     roads = {r.road.name: list(r.road.markings) for r in splits.recordings}

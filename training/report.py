@@ -97,17 +97,49 @@ def _worst_coverage_miss(spread: dict, reading: str) -> float:
     return max(abs(v - SIGMA_MASS[k]) for axis in ("x", "y") for k in (1, 2) for v in coverage[f"{axis}_{k}sigma"])
 
 
+def _distribution_lines(distribution: dict) -> list[str]:
+    """How to read the answers' sigma_x, sigma_y: a Gaussian's standard deviation or a t's scale."""
+    if distribution["name"] != "student_t":
+        return [
+            "Distribution: per mode, step and axis a Gaussian; sigma_x, sigma_y are its standard deviations, "
+            "so its 68.3 % and 95.4 % central intervals are +-1 and +-2 sigma.",
+        ]
+    lines = [
+        "Distribution: per mode, step and axis a Student-t with nu degrees of freedom (the manifest's "
+        "`spread.calibration.dof_x`, `dof_y`, per step); sigma_x, sigma_y are its scale, not its standard "
+        "deviation (that is sigma * sqrt(nu / (nu - 2)), for nu > 2). Its 68.3 % and 95.4 % central "
+        "intervals, the ones the coverage below is of, are +-w sigma:",
+        "",
+        "| axis | | 1 s | 2 s | 3 s | 4 s | 5 s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for axis, name in (("y", "longitudinal"), ("x", "lateral")):
+        lines.append(f"| {name} | nu | {_row(distribution['dof'][axis])} |")
+        for k, mass in SIGMA_MASS.items():
+            lines.append(
+                f"| {name} | w, {100 * mass:.1f} % | {_row(distribution['half_width_sigma'][axis][f'{k}sigma'])} |"
+            )
+    return lines
+
+
 def _spread_lines(spread: dict) -> list[str]:
-    """The spreads' section: NLL against constant velocity, coverage, the calibration goals."""
+    """The spreads' section: how to read sigma, NLL against constant velocity, coverage, the
+    calibration goals."""
     nll = spread["nll"]
+    # Reports from before the distribution was recorded are Gaussian.
+    distribution = spread.get("distribution", {"name": "gaussian"})
+    student_t = distribution["name"] == "student_t"
     below = all(m < c for m, c in zip(nll["model_mixture"], nll["constant_velocity"], strict=True))
+    components = "Student-t's" if student_t else "Gaussians"
     lines = [
         "",
         "## How sure: the spreads",
         "",
-        "NLL: the mean -log of the 2-D density (m^-2) of the true position, for the model's mixture of its "
-        "modes (weights: the intention probabilities) and for constant velocity with a Gaussian fitted per "
-        "horizon on the training vehicles. Lower is better.",
+        *_distribution_lines(distribution),
+        "",
+        f"NLL: the mean -log of the 2-D density (m^-2) of the true position, for the model's mixture of its "
+        f"modes (weights: the intention probabilities; each mode the product of its two axes' {components}) "
+        "and for constant velocity with a Gaussian fitted per horizon on the training vehicles. Lower is better.",
         "",
         "| | 1 s | 2 s | 3 s | 4 s | 5 s |",
         "|---|---|---|---|---|---|",
@@ -116,17 +148,24 @@ def _spread_lines(spread: dict) -> list[str]:
         "",
         f"Mixture NLL below constant velocity's at every horizon: {'yes' if below else '**no**'}.",
         "",
-        "Coverage: the share of true positions within 1 and 2 sigma of the most probable mode (per axis), and "
-        "inside the mixture's central intervals of the same mass (68.3 %, 95.4 %).",
+        (
+            "Coverage: the share of true positions inside the 68.3 % and 95.4 % central intervals of the most "
+            "probable mode's Student-t (per axis, +-w sigma above), and inside the mixture's central intervals of "
+            "the same mass. Nominal: 0.68 and 0.95."
+            if student_t
+            else "Coverage: the share of true positions within 1 and 2 sigma of the most probable mode (per axis), "
+            "and inside the mixture's central intervals of the same mass (68.3 %, 95.4 %)."
+        ),
         "",
-        "| reading | axis | k | 1 s | 2 s | 3 s | 4 s | 5 s |",
+        "| reading | axis | interval | 1 s | 2 s | 3 s | 4 s | 5 s |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for reading in ("best_mode", "mixture"):
         for axis, name in (("y", "longitudinal"), ("x", "lateral")):
-            for k in (1, 2):
+            for k, mass in SIGMA_MASS.items():
                 values = spread["coverage"][reading][f"{axis}_{k}sigma"]
-                lines.append(f"| {reading.replace('_', ' ')} | {name} | {k} sigma | {_row(values)} |")
+                interval = f"{100 * mass:.1f} %" if student_t else f"{k} sigma"
+                lines.append(f"| {reading.replace('_', ' ')} | {name} | {interval} | {_row(values)} |")
     lines.append("")
     for reading in ("best_mode", "mixture"):
         miss = _worst_coverage_miss(spread, reading)
@@ -152,8 +191,8 @@ def _spread_lines(spread: dict) -> list[str]:
     median = spread["sigma_median_m"]
     lines += [
         "",
-        f"Median sigma of the most probable mode: longitudinal {_row(median['y'])} m, lateral {_row(median['x'])} m "
-        "(1..5 s).",
+        f"Median sigma{' (the t scale)' if student_t else ''} of the most probable mode: longitudinal "
+        f"{_row(median['y'])} m, lateral {_row(median['x'])} m (1..5 s).",
     ]
     return lines
 

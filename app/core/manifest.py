@@ -25,7 +25,8 @@ TRAJECTORY_FILE = "trajectory.onnx"
 SPREAD_OUTPUT = "spreads"
 """Name of the trajectory graph's optional second output: (B, HORIZON_STEPS, 2) float32, metres."""
 SPREAD_COLUMNS: tuple[str, str] = ("sigma_y", "sigma_x")
-"""Its columns: the standard deviation of the longitudinal (y) and lateral (x) position."""
+"""Its columns: the spread of the longitudinal (y) and lateral (x) position, a Gaussian's standard
+deviation or a Student-t's scale (Spread.distribution)."""
 
 
 class ManifestError(ValueError):
@@ -119,12 +120,24 @@ class Parity(_Part):
     windows: int
 
 
+SPREAD_DISTRIBUTIONS = ("gaussian", "student_t")
+"""What sigma_x, sigma_y describe (Spread.distribution): a Gaussian's standard deviation, or a
+Student-t's scale, with the degrees of freedom per step and axis in the calibration."""
+
+
+def _positive_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and 0 < value < float("inf")
+
+
 class Spread(_Part):
     """The trajectory graph's per-step spreads: present only in models that predict them.
 
-    Per future step and mode, independent Gaussians on the longitudinal and lateral position
-    around that mode's point, sigma in metres. Predicted on positions, not on a_y and x_dev: a_y
-    errors are correlated over the horizon, and eq. 9-10 would need their whole covariance.
+    Per future step and mode, independent distributions of the longitudinal and lateral position
+    around that mode's point, sigma in metres: Gaussians with standard deviation sigma, or, where
+    calibration.distribution is "student_t", Student-t's of scale sigma with calibration.dof_x and
+    dof_y degrees of freedom per step (training.spread, rule "student_t"; manifests without the
+    key are Gaussian). Predicted on positions, not on a_y and x_dev: a_y errors are correlated
+    over the horizon, and eq. 9-10 would need their whole covariance.
     """
 
     output: str = SPREAD_OUTPUT
@@ -132,7 +145,9 @@ class Spread(_Part):
     unit: Literal["m"] = "m"
     shape: list[str | int] = Field(default_factory=lambda: ["batch", HORIZON_STEPS, len(SPREAD_COLUMNS)])
     calibration: dict[str, Any] = Field(
-        default_factory=dict, description="how the spreads were scaled after training, and on what data"
+        default_factory=dict,
+        description="how the spreads were scaled after training, and on what data; distribution "
+        '("gaussian" when absent, or "student_t" with dof_x, dof_y: the degrees of freedom per step)',
     )
 
     @field_validator("columns")
@@ -141,6 +156,32 @@ class Spread(_Part):
         if value != list(SPREAD_COLUMNS):
             raise ValueError(f"columns must be {list(SPREAD_COLUMNS)}, got {value}")
         return value
+
+    @field_validator("calibration")
+    @classmethod
+    def _known_distribution(cls, value: dict[str, Any]) -> dict[str, Any]:
+        # The one part of the free-form calibration that changes what an answer's sigma means.
+        distribution = value.get("distribution", "gaussian")
+        if distribution not in SPREAD_DISTRIBUTIONS:
+            raise ValueError(f"distribution must be one of {list(SPREAD_DISTRIBUTIONS)}, got {distribution!r}")
+        if distribution == "student_t":
+            for key in ("dof_x", "dof_y"):
+                dof = value.get(key)
+                if not (isinstance(dof, list) and len(dof) == HORIZON_STEPS and all(map(_positive_number, dof))):
+                    raise ValueError(f"a student_t calibration needs {key}: {HORIZON_STEPS} finite numbers > 0")
+        return value
+
+    @property
+    def distribution(self) -> str:
+        """What sigma_x, sigma_y describe: "gaussian" or "student_t"."""
+        return self.calibration.get("distribution", "gaussian")
+
+    @property
+    def dof(self) -> tuple[list[float], list[float]] | None:
+        """(nu_x, nu_y) per step of a Student-t model, None for a Gaussian one."""
+        if self.distribution != "student_t":
+            return None
+        return list(self.calibration["dof_x"]), list(self.calibration["dof_y"])
 
 
 class Manifest(ModelDescription):
