@@ -118,11 +118,13 @@ def point_surroundings(
     v = np.asarray(v, dtype=np.float64)
     lane_count = np.broadcast_to(np.asarray(lane_count, dtype=np.int64), lane.shape)
     n = lane.shape[0]
-    columns = empty_surroundings((n,)).T.copy()  # (N_SURROUNDING, P): each column written contiguously
+    # (N_SURROUNDING, P): each feature's column written contiguously, transposed once at the end.
+    columns = np.zeros((N_SURROUNDING, n), dtype=np.float32)
+    columns[_GAP : len(NEIGHBOUR_SLOTS) * _PER_SLOT : _PER_SLOT] = NEIGHBOUR_RANGE_M
     columns[_LEFT_EXISTS] = lane > 0
     columns[_RIGHT_EXISTS] = lane < lane_count - 1
     if n < 2:
-        return columns.T.copy()
+        return np.ascontiguousarray(columns.T)
     # Instants made dense (0 .. I-1), then one key per point: (instant, lane) group, then y. span
     # exceeds any y difference, so keys of different groups never interleave, and the key of the
     # same y one lane to the right is key + span. Float64 keeps y to 1e-5 m below 1e11.
@@ -136,26 +138,29 @@ def point_surroundings(
     keys = group * span + (y - y_low)
     order = np.argsort(keys, kind="stable")
     sorted_keys, sorted_group = keys[order], group[order]
+    sorted_lane, sorted_lane_count = lane[order], lane_count[order]
+    sorted_y, sorted_v = y[order], v[order]
+    # Where the same y falls in the lane beside, in key order: its first key >= is the leader there
+    # (a vehicle exactly abreast leads), the key before it the follower. The queries are the sorted
+    # keys shifted by a lane, so sorted too (a fast search).
+    beside = {offset: np.searchsorted(sorted_keys, sorted_keys + offset * span, side="left") for offset in (-1, 1)}
+    own = np.arange(n)
     for slot, offset, lead in _SLOT_GEOMETRY:
-        if offset == 0:
-            # Own lane: the next and the previous point in key order, if in the same group.
-            position = np.arange(n) + (1 if lead else -1)
+        if offset == 0:  # own lane: the next and the previous point in key order, if in the same group
+            position = own + 1 if lead else own - 1
         else:
-            # The queries are the sorted keys shifted by a lane, so sorted too (a fast search).
-            # Lanes beside: a vehicle exactly abreast (equal key) is a leader.
-            position = np.searchsorted(sorted_keys, sorted_keys + offset * span, side="left")
-            if not lead:
-                position = position - 1
-        inside = (position >= 0) & (position < n)
-        target_lane = lane[order] + offset
-        inside &= (target_lane >= 0) & (target_lane < lane_count[order])
+            position = beside[offset] if lead else beside[offset] - 1
+        target_lane = sorted_lane + offset
+        inside = (position >= 0) & (position < n) & (target_lane >= 0) & (target_lane < sorted_lane_count)
         found = np.flatnonzero(inside)
-        found = found[sorted_group[position[found]] == sorted_group[found] + offset]
-        neighbour, target = order[position[found]], order[found]
-        gap = np.abs(y[neighbour] - y[target])
+        neighbour = position[found]
+        same_group = sorted_group[neighbour] == sorted_group[found] + offset
+        found, neighbour = found[same_group], neighbour[same_group]
+        gap = np.abs(sorted_y[neighbour] - sorted_y[found])
         near = gap <= NEIGHBOUR_RANGE_M
-        neighbour, target, gap = neighbour[near], target[near], gap[near]
-        dv = v[neighbour] - v[target]
+        found, neighbour, gap = found[near], neighbour[near], gap[near]
+        dv = sorted_v[neighbour] - sorted_v[found]
+        target = order[found]
         base = slot * _PER_SLOT
         columns[base + _GAP, target] = gap
         columns[base + _DV, target] = np.where(np.isfinite(dv), dv, 0.0)
@@ -178,6 +183,12 @@ def scene_surroundings(x: np.ndarray, y: np.ndarray, markings: np.ndarray) -> np
     steps = np.broadcast_to(np.arange(t), (n, t))
     last_unseen = np.maximum.accumulate(np.where(seen, -1, steps), axis=1)
     run_length = np.where(seen, steps - last_unseen, 0)
+    lane_count = np.int64(markings.size - 1)
+    if seen.all():  # every track seen at every step (REST without context): no scatter needed
+        speed = causal_speed(y.ravel(), run_length.ravel())
+        lane = road.current_lane(x.ravel(), markings)
+        out = point_surroundings(np.tile(np.arange(t), n), lane, y.ravel(), speed, lane_count)
+        return out.reshape(n, t, N_SURROUNDING)
     flat = np.flatnonzero(seen.ravel())
     out = empty_surroundings((n * t,))
     if flat.size:
@@ -185,5 +196,5 @@ def scene_surroundings(x: np.ndarray, y: np.ndarray, markings: np.ndarray) -> np
         y_flat = np.where(seen, y, 0.0).ravel()
         speed = causal_speed(y_flat, np.maximum(run_length.ravel(), 1))[flat]
         instant = flat % t
-        out[flat] = point_surroundings(instant, lane, y.ravel()[flat], speed, np.int64(markings.size - 1))
+        out[flat] = point_surroundings(instant, lane, y.ravel()[flat], speed, lane_count)
     return out.reshape(n, t, N_SURROUNDING)
