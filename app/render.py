@@ -70,7 +70,8 @@ def prediction_dicts(track_ids: Sequence[str], predictions: Predictions) -> list
                 "track_id": track_id,
                 "intention": dict(zip(INTENTIONS, p, strict=True)),
                 # The spreads go with the modes only: modes[0] is this trajectory's, with them. Sent
-                # here too they were 100 more numbers per track to render and send (README, "Benchmarks").
+                # here too they were 100 more numbers per track to render and send
+                # (docs/PERFORMANCE.md, "Spreads: what they cost").
                 "trajectory": {"t": t, "x": xs[best], "y": ys[best]},
                 "modes": modes,
             }

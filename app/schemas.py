@@ -284,7 +284,7 @@ IntentionProbabilities = create_model(  # field names are the contract's classes
 SPREAD_NOTE = (
     " Present only when the served model predicts spreads (`/v1/model`: `spread`); each step's "
     "position is then a Gaussian around (x, y) with these standard deviations, and the modes together "
-    "a mixture weighted by their probabilities (README, 'How sure')."
+    "a mixture weighted by their probabilities (docs/API.md, 'How sure')."
 )
 
 

@@ -101,11 +101,8 @@ and the view; every gap is between bumpers, whichever point of the vehicle the r
 
 Speed: everything is computed on one flat array of all steps (moving averages by cumulative
 sums, runs by comparing neighbours); only the lane-change detector and the per-event runs loop in
-Python; the neighbours of items 11-13 come from one sort of all steps and np.searchsorted.
-Measured here (2-core Xeon): 1.5 s for the five shared highD recordings (10.7k tracks, 1.7M steps
-at 10 Hz), 4.5 s for the 45 min SUMO twin (5.6k tracks, 5.0M steps), before items 11-13. With them,
-on the same cores shared with a training run: 3.6 s for the five highD recordings, of which 0.5 s
-for the points, their sort and the leaders; 0.9 s for the 60 min motorway twin (0.7M steps).
+Python; the neighbours of items 11-13 come from one sort of all steps and np.searchsorted, so a
+whole data set's statistics take seconds, not minutes (docs/PERFORMANCE.md, "Reading the data").
 """
 
 from __future__ import annotations
