@@ -31,10 +31,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 OPTIONAL_MODULES: frozenset[str] = frozenset(
-    {"torch", "onnx", "onnxscript", "sumo", "libsumo", "sumolib", "tqdm", "matplotlib"}
+    {"torch", "onnx", "onnxscript", "sumo", "libsumo", "sumolib", "tqdm", "matplotlib", "sklearn"}
 )
-"""Top-level modules of the `train` extra's packages (pyproject.toml; eclipse-sumo's is `sumo`). A
-subcommand whose import misses one of them is left out: that part is not installed here."""
+"""Top-level modules of the `train` extra's packages (pyproject.toml; eclipse-sumo's is `sumo`,
+scikit-learn's `sklearn`). A subcommand whose import misses one of them is left out: that part is
+not installed here."""
 
 OPTIONAL_PACKAGES: frozenset[str] = frozenset({"training", "benchmarks", "replay"})
 """The project's own packages that an install may leave out whole (the serving image has app/ alone).

@@ -132,7 +132,7 @@ def test_a_broken_internal_import_is_an_error_not_a_missing_subcommand(module_di
 def test_the_optional_modules_are_those_of_the_train_extra():
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     distributions = {r.split("==")[0].split(";")[0].strip() for r in extras["train"]}
-    import_names = {"eclipse-sumo": "sumo"}  # the distributions whose module is named otherwise
+    import_names = {"eclipse-sumo": "sumo", "scikit-learn": "sklearn"}  # distributions whose module is named otherwise
     assert cli.OPTIONAL_MODULES == {import_names.get(d, d.replace("-", "_")) for d in distributions}
 
 
