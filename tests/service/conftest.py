@@ -72,3 +72,21 @@ def _wait_until(condition: Callable[[], bool], timeout_s: float = 10.0) -> None:
 def wait_until() -> Callable[..., None]:
     """wait_until(condition, timeout_s=10): polls every 10 ms, fails the test on timeout."""
     return _wait_until
+
+
+@pytest.fixture
+def make_batcher():
+    """make(predict, **kwargs): a started Batcher around predict, closed after the test."""
+    from app.batcher import Batcher
+
+    batchers: list[Batcher] = []
+
+    def make(predict, **kwargs) -> Batcher:
+        batcher = Batcher(predict, **kwargs)
+        batcher.start()
+        batchers.append(batcher)
+        return batcher
+
+    yield make
+    for b in batchers:
+        b.close()

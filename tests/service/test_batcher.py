@@ -64,21 +64,6 @@ async def submit_held(batcher: Batcher, predict: RecordingPredict, value: float)
     return held
 
 
-@pytest.fixture
-def make_batcher():
-    batchers: list[Batcher] = []
-
-    def make(predict, **kwargs) -> Batcher:
-        batcher = Batcher(predict, **kwargs)
-        batcher.start()
-        batchers.append(batcher)
-        return batcher
-
-    yield make
-    for b in batchers:
-        b.close()
-
-
 def test_a_large_submission_is_split_into_batches_and_comes_back_in_order(make_batcher):
     predict = RecordingPredict()
     batcher = make_batcher(predict, workers=2, max_batch_tracks=4)

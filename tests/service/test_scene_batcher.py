@@ -11,7 +11,6 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from app.batcher import Batcher
 from app.core.contract import HISTORY_STEPS, HORIZON_STEPS
 from app.core.surroundings import N_SURROUNDING
 from app.predictor import Predictions
@@ -78,21 +77,6 @@ class EchoPredict:
 def echoed(predictions: Predictions) -> tuple[list[float], list[float]]:
     """(the neighbours each row got, each row's last y)."""
     return predictions.mode_x[:, 0, 0].tolist(), predictions.mode_y[:, 0, 0].tolist()
-
-
-@pytest.fixture
-def make_batcher():
-    batchers: list[Batcher] = []
-
-    def make(predict, **kwargs) -> Batcher:
-        batcher = Batcher(predict, **kwargs)
-        batcher.start()
-        batchers.append(batcher)
-        return batcher
-
-    yield make
-    for b in batchers:
-        b.close()
 
 
 def test_a_split_submission_has_its_surroundings_computed_once_and_each_batch_gets_its_rows(make_batcher):
