@@ -20,23 +20,35 @@ keep a new submission waiting longer than `max_queue_wait_s`: a 503 now is more 
 driving stack than an answer that comes too late (BentoML does the same). The wait is estimated
 from the drain rate the workers measured on their recent batches, so the bound holds on any
 machine; the track limit stays as the hard bound on memory.
+
+Two lanes, streams first. A stream frame is worth something only until the sensor's next one
+(100 ms at 10 Hz), a REST answer a little longer; so work is queued in its lane (`Lane`) and a
+worker always takes stream work before REST work. REST's wait counts the stream work ahead of it,
+so REST is refused (503) while streams still get through. Across the host's server processes
+(app/processes.py) each publishes its stream work queued or running (`HostStreams`), and a worker
+holds its REST work back while another process has stream work: on two cores, a frame in one
+process would otherwise share them with the other process's REST batches (measured: 71 of 100
+frames late beside 16 REST clients, docs/PERFORMANCE.md). A stream frame may carry a `Deadline`:
+a worker that would finish its rows after it answers the whole frame with the deadline's error
+instead (a skipped frame), so a frame never waits behind a growing backlog.
 """
 
 from __future__ import annotations
 
 import asyncio
+import enum
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
 from app.core import contract
-from app.errors import Overloaded, ShuttingDown
+from app.errors import Overloaded, ServiceError, ShuttingDown
 from app.metrics import Metrics
 from app.predictor import Predictions
 from app.scene import Scene
@@ -54,6 +66,37 @@ predicted tracks."""
 RATE_SMOOTHING = 0.2
 """Weight of the newest batch in the moving average of a worker's tracks/s."""
 
+HOLD_POLL_S = 0.002
+"""How often a worker holding REST work back looks again at the other processes' stream work, s:
+about one single-track inference, so REST loses little of a gap between frames."""
+
+
+class Lane(enum.IntEnum):
+    """Where a submission waits; a lower value is served first."""
+
+    STREAM = 0  # WS /v1/stream frames
+    REST = 1  # POST /v1/predict
+
+
+class HostStreams(Protocol):
+    """Stream work on the whole host (app.processes.ProcessGroup): each process publishes its own
+    tracks of stream frames queued or being predicted, and reads the other processes' sum."""
+
+    def set_stream_tracks(self, tracks: int) -> None: ...
+
+    def stream_tracks_elsewhere(self) -> int: ...
+
+
+@dataclass(frozen=True)
+class Deadline:
+    """When a stream frame's answer is due, and what answers it if it cannot be.
+
+    at_s: time.monotonic() s; missed: the error (app.errors.FrameSkipped) the frame's caller gets
+    once a worker finds that the frame's remaining rows would finish after at_s."""
+
+    at_s: float
+    missed: Callable[[], ServiceError]
+
 
 @dataclass(eq=False)
 class _Job:
@@ -64,6 +107,8 @@ class _Job:
     loop: asyncio.AbstractEventLoop
     future: asyncio.Future
     remaining: int
+    lane: Lane = Lane.REST
+    deadline: Deadline | None = None
     probabilities: np.ndarray = field(init=False)  # (N, 3)
     mode_x: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
     mode_y: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
@@ -111,7 +156,10 @@ class Batcher:
         inline_max_tracks: int = 0,
         retry_after_s: int = 1,
         metrics: Metrics | None = None,
+        host_streams: HostStreams | None = None,
     ):
+        """host_streams: the host's stream work (app.processes.ProcessGroup) when this process is
+        one of several; None: this process is alone, only its own streams come first."""
         self._predict = predict
         self._neighbours = neighbours  # None: the model sees no surroundings, none are computed
         self.workers = workers
@@ -122,9 +170,14 @@ class Batcher:
         self.inline_max_tracks = inline_max_tracks  # 0: never on the caller's thread
         self.retry_after_s = retry_after_s
         self.metrics = metrics if metrics is not None else Metrics()
+        self._host_streams = host_streams
+        # Re-entrant (Condition's default RLock): a worker skipping a late frame under it calls _fail.
         self._cond = threading.Condition()  # guards everything below and every job's counters
-        self._queue: deque[_Piece] = deque()
-        self._queued = 0  # tracks in the queue, not yet taken by a worker
+        self._queues: tuple[deque[_Piece], ...] = tuple(deque() for _ in Lane)  # by Lane
+        self._lane_queued = [0 for _ in Lane]  # tracks waiting in each lane
+        self._queued = 0  # tracks in both lanes, not yet taken by a worker
+        self._stream_running = 0  # stream tracks in batches being predicted
+        self._published_stream_tracks = 0  # what host_streams was last told
         self._closed = False
         self._threads: list[threading.Thread] = []
         # Tracks/s one worker gets through (inference and rendering), a moving average over its
@@ -137,24 +190,32 @@ class Batcher:
         """Tracks waiting for a worker."""
         return self._queued
 
-    def expected_wait_s(self) -> float:
-        """How long the tracks queued now would take the workers, s (0 before any batch is measured)."""
+    def expected_wait_s(self, lane: Lane = Lane.REST) -> float:
+        """How long a new submission in `lane` would wait for the tracks ahead of it, s (0 before any
+        batch is measured): REST waits for both lanes, a stream frame for the stream lane only."""
         rate = self._worker_rate
-        return self._queued / (rate * self.workers) if rate else 0.0
+        return self._ahead(lane) / (rate * self.workers) if rate else 0.0
 
-    def refusal(self, n: int = 1) -> str | None:
-        """Why a submission of n tracks would be refused now, or None if it would be queued.
+    def _ahead(self, lane: Lane) -> int:
+        """Tracks queued that a new submission in `lane` would wait for."""
+        return self._queued if lane == Lane.REST else self._lane_queued[Lane.STREAM]
+
+    def refusal(self, n: int = 1, lane: Lane = Lane.REST) -> str | None:
+        """Why a submission of n tracks in `lane` would be refused now, or None if it would be queued.
 
         Read without the lock from the event loop (app/admission.py), it is a hint; submit decides
-        under the lock."""
+        under the lock. The track limit holds for both lanes together (memory); the wait counts
+        what is ahead in the lane, so REST is refused first."""
         if self._queued + n > self.queue_limit_tracks:
             return f"inference queue full ({self._queued} tracks waiting, limit {self.queue_limit_tracks})"
-        if self.max_queue_wait_s is not None and self._queued:
-            wait_s = self.expected_wait_s()
+        ahead = self._ahead(lane)
+        if self.max_queue_wait_s is not None and ahead:
+            wait_s = self.expected_wait_s(lane)
             if wait_s > self.max_queue_wait_s:
                 return (
-                    f"inference queue holds {self._queued} tracks, about {1000 * wait_s:.0f} ms of work, "
-                    f"more than {1000 * self.max_queue_wait_s:.0f} ms (max_queue_wait_ms)"
+                    f"inference queue holds {ahead} tracks ahead of this {lane.name.lower()} work, "
+                    f"about {1000 * wait_s:.0f} ms of work, more than {1000 * self.max_queue_wait_s:.0f} ms "
+                    "(max_queue_wait_ms)"
                 )
         return None
 
@@ -169,25 +230,36 @@ class Batcher:
         """Refuses queued work (ShuttingDown), lets running batches finish, joins the workers."""
         with self._cond:
             self._closed = True
-            pending = list(self._queue)
-            self._queue.clear()
+            pending = [piece for queue in self._queues for piece in queue]
+            for lane in Lane:
+                self._queues[lane].clear()
+                self._lane_queued[lane] = 0
             self._queued = 0
             self.metrics.queue_tracks.set(0)
+            self._publish_stream_tracks()
             self._cond.notify_all()
         for piece in pending:
             self._fail(piece.job, ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s))
         for thread in self._threads:
             thread.join(timeout_s)
 
-    async def submit(self, scene: Scene, finish: Callable[[Predictions], T], alone: bool = False) -> T:
+    async def submit(
+        self,
+        scene: Scene,
+        finish: Callable[[Predictions], T],
+        alone: bool = False,
+        lane: Lane = Lane.REST,
+        deadline: Deadline | None = None,
+    ) -> T:
         """Predicts a scene's N tracks and returns finish(predictions), computed on a worker thread.
 
         scene: already validated (app/validation.py, app/stream.py); its context tracks cost the
         surroundings only and are not counted against the queue. alone: the caller has no other
         work on its way here (no other request in flight); then a submission of at most
         inline_max_tracks on one road, while nothing is queued or running, is computed on the
-        caller's thread. Raises Overloaded if the queue cannot take N more tracks, ShuttingDown
-        once closed.
+        caller's thread. lane: where it waits (streams are served first); deadline: raise its
+        error rather than answer after it. Raises Overloaded if the queue cannot take N more
+        tracks, ShuttingDown once closed.
         """
         n = len(scene)
         if n == 0:
@@ -196,7 +268,8 @@ class Batcher:
         if alone and self.may_run_inline(n) and len(groups) == 1 and self._idle():
             return self._run_inline(scene, finish)
         loop = asyncio.get_running_loop()
-        job = _Job(scene=scene, finish=finish, loop=loop, future=loop.create_future(), remaining=n)
+        future = loop.create_future()
+        job = _Job(scene=scene, finish=finish, loop=loop, future=future, remaining=n, lane=lane, deadline=deadline)
         now = time.monotonic()
         pieces = [
             _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now) for key, (m, rows) in groups.items()
@@ -204,12 +277,14 @@ class Batcher:
         with self._cond:
             if self._closed:
                 raise ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s)
-            reason = self.refusal(n)
+            reason = self.refusal(n, lane)
             if reason is not None:
                 raise Overloaded(reason, retry_after_s=self.retry_after_s)
-            self._queue.extend(pieces)
+            self._queues[lane].extend(pieces)
+            self._lane_queued[lane] += n
             self._queued += n
             self.metrics.queue_tracks.set(self._queued)  # under the lock, or updates could cross
+            self._publish_stream_tracks()
             # One worker is enough: it wakes another itself if it leaves work in the queue (_take).
             # Waking all of them cost each single-track request a futile wake-up per idle worker.
             self._cond.notify()
@@ -220,9 +295,23 @@ class Batcher:
         return n <= self.inline_max_tracks
 
     def _idle(self) -> bool:
-        """Open, nothing queued and no worker running a batch (closed: False, submit then refuses)."""
+        """Open, nothing queued, no worker running a batch and no other process predicting a stream
+        frame (closed: False, submit then refuses)."""
         with self._cond:
-            return not self._closed and not self._queue and self._busy_workers == 0
+            return not self._closed and not self._queued and self._busy_workers == 0 and not self._held()
+
+    def _held(self) -> bool:
+        """Whether REST work waits for another process's stream frames (called under the lock)."""
+        return self._host_streams is not None and self._host_streams.stream_tracks_elsewhere() > 0
+
+    def _publish_stream_tracks(self) -> None:
+        """Tells the host this process's stream tracks queued or running (under the lock)."""
+        if self._host_streams is None:
+            return
+        tracks = self._lane_queued[Lane.STREAM] + self._stream_running
+        if tracks != self._published_stream_tracks:
+            self._host_streams.set_stream_tracks(tracks)
+            self._published_stream_tracks = tracks
 
     def _run_inline(self, scene: Scene, finish: Callable[[Predictions], T]) -> T:
         """The worker's steps (surroundings, predict, then finish) on the caller's thread, with the
@@ -256,46 +345,96 @@ class Batcher:
                     self._fail(piece.job, exc)
 
     def _take(self) -> list[_Piece] | None:
-        """Blocks until a batch is due; None once closed."""
+        """Blocks until a batch is due, of one lane (streams first); None once closed."""
         with self._cond:
             while True:
                 if self._closed:
                     return None
-                if not self._queue:
-                    self._cond.wait()
+                self._skip_late_frames()
+                lane = self._lane_due()
+                if lane is None:  # nothing, or REST work held back for another process's frames
+                    self._cond.wait(HOLD_POLL_S if self._queued else None)
                     continue
-                if self._queued >= self.max_batch_tracks:
+                queue = self._queues[lane]
+                if self._lane_queued[lane] >= self.max_batch_tracks:
                     break
-                remaining_s = self._queue[0].enqueued + self.max_wait_s - time.monotonic()
+                remaining_s = queue[0].enqueued + self.max_wait_s - time.monotonic()
                 if remaining_s <= 0:
                     break
                 self._cond.wait(remaining_s)
             batch, taken = [], 0
-            while self._queue and taken < self.max_batch_tracks:
-                piece = self._queue[0]
+            while queue and taken < self.max_batch_tracks:
+                piece = queue[0]
                 room = self.max_batch_tracks - taken
                 if len(piece.rows) > room:  # split: the rest stays first in line
                     batch.append(_Piece(piece.job, piece.rows[:room], piece.road_key, piece.markings, piece.enqueued))
                     piece.rows = piece.rows[room:]
                     taken += room
                     break
-                batch.append(self._queue.popleft())
+                batch.append(queue.popleft())
                 taken += len(piece.rows)
+            self._lane_queued[lane] -= taken
             self._queued -= taken
+            if lane == Lane.STREAM:
+                self._stream_running += taken
             self._busy_workers += 1
             self.metrics.queue_tracks.set(self._queued)
-            if self._queue:
+            self._publish_stream_tracks()
+            if self._queued:
                 self._cond.notify()  # let an idle worker take the rest in parallel
         return batch
 
+    def _lane_due(self) -> Lane | None:
+        """The lane to take a batch from now (under the lock): streams first; REST unless another
+        process of the host is predicting stream frames; None if neither."""
+        if self._queues[Lane.STREAM]:
+            return Lane.STREAM
+        if self._queues[Lane.REST] and not self._held():
+            return Lane.REST
+        return None
+
+    def _skip_late_frames(self) -> None:
+        """Answers every queued stream frame that would finish after its deadline with the
+        deadline's error, and drops its queued rows (under the lock). "Would finish": now plus its
+        queued rows and those ahead of them at the workers' measured rate."""
+        queue = self._queues[Lane.STREAM]
+        if not queue or not any(piece.job.deadline is not None for piece in queue):
+            return
+        rate = self._worker_rate
+        per_track_s = 1.0 / (rate * self.workers) if rate else 0.0
+        now, ahead, late = time.monotonic(), 0, set()
+        for piece in queue:
+            ahead += len(piece.rows)
+            deadline = piece.job.deadline
+            if deadline is not None and now + ahead * per_track_s > deadline.at_s:
+                late.add(piece.job)
+        if not late:
+            return
+        kept = [piece for piece in queue if piece.job not in late]
+        dropped = sum(len(piece.rows) for piece in queue) - sum(len(piece.rows) for piece in kept)
+        queue.clear()
+        queue.extend(kept)
+        self._lane_queued[Lane.STREAM] -= dropped
+        self._queued -= dropped
+        self.metrics.queue_tracks.set(self._queued)
+        self._publish_stream_tracks()
+        for job in late:
+            assert job.deadline is not None
+            self._fail(job, job.deadline.missed())
+
     def _process(self, batch: list[_Piece]) -> None:
         started = time.monotonic()
+        tracks = sum(len(piece.rows) for piece in batch)
         try:
             self._process_groups(batch, started)
         finally:
             with self._cond:
                 self._busy_workers -= 1
-        tracks = sum(len(piece.rows) for piece in batch)
+                if batch[0].job.lane == Lane.STREAM:  # a batch is of one lane
+                    self._stream_running -= tracks
+                    self._publish_stream_tracks()
+                    if self._queued:
+                        self._cond.notify()  # REST work may have waited for this batch
         rate = tracks / max(time.monotonic() - started, 1e-6)
         with self._cond:
             previous = self._worker_rate

@@ -159,6 +159,26 @@ class ShuttingDown(Unavailable):
     code = "shutting_down"
 
 
+class FrameSkipped(ServiceError):
+    """A stream frame that was taken into its tracks' histories but not predicted: it could not be
+    answered within its deadline, or a newer frame of the same stream was already waiting. The
+    next frame is predicted as usual; the body says which frame (`t`) and why (`reason`)."""
+
+    status = 503
+    code = "frame_skipped"
+
+    def __init__(self, message: str, *, t: float, reason: str, **kwargs: Any):
+        super().__init__(message, field="t", **kwargs)
+        self.t = t
+        self.reason = reason  # "deadline" | "superseded"
+
+    def body(self) -> dict[str, Any]:
+        body = super().body()
+        body["error"]["t"] = self.t
+        body["error"]["reason"] = self.reason
+        return body
+
+
 def field_path(loc: Sequence[str | int], root: str | None = None) -> str | None:
     """('tracks', 3, 'x', 7) -> 'tracks[3].x[7]'; the empty location is `root`."""
     path = ""

@@ -4,7 +4,8 @@ With `processes` > 1 (app/settings.py), `trajpred serve` becomes a supervisor:
 
 1. It enables Prometheus' multiprocess mode on a fresh directory (`ProcessGroup.create`) before
    anything creates a metric, and maps a small block of memory shared with every child (the
-   host's requests in flight, each process's readiness).
+   host's requests in flight, each process's readiness, each process's stream work: stream
+   frames are served first across the host, app/batcher.py).
 2. It opens one listening socket per process on the same port with SO_REUSEPORT
    (`listen_sockets`), so the kernel spreads new connections evenly over the processes' own
    accept queues. A single shared socket would let whichever event loop wakes first accept a
@@ -72,6 +73,7 @@ DRAIN_MARGIN_S = 10.0
 """How much longer than a child's own graceful shutdown the supervisor waits before SIGKILL."""
 
 SLOT = 8  # bytes of one int64 in the shared block
+SLOT_KINDS = 3  # int64 per process: requests in flight, ready, stream tracks
 SHARED_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGCHLD)
 
 
@@ -135,17 +137,17 @@ def enable_multiprocess_metrics(directory: Path) -> None:
 class ProcessGroup:
     """What the server processes of one host share, made by the supervisor before it forks.
 
-    The shared block holds two int64 per process, each written by its own process only (so no
-    lock): its POST /v1/predict requests in flight and whether it is ready. Any process reads
-    the sums. An aligned 8-byte store is atomic on the platforms served, so a reader sees a
-    recent value, never a torn one.
+    The shared block holds three int64 per process, each written by its own process only (so no
+    lock): its POST /v1/predict requests in flight, whether it is ready, and its tracks of stream
+    frames queued or being predicted. Any process reads the sums. An aligned 8-byte store is
+    atomic on the platforms served, so a reader sees a recent value, never a torn one.
     """
 
     def __init__(self, count: int, metrics_dir: Path | None):
         self.count = count
         self.metrics_dir = metrics_dir
         # Anonymous and MAP_SHARED (mmap's default): the same pages in every forked child.
-        self._block = mmap.mmap(-1, 2 * count * SLOT)
+        self._block = mmap.mmap(-1, SLOT_KINDS * count * SLOT)
         self._slots = memoryview(self._block).cast("q")
         self.index: int | None = None  # which process this is; set in each child
 
@@ -183,12 +185,25 @@ class ProcessGroup:
 
     def ready_count(self) -> int:
         """Processes serving a model now."""
-        return sum(self._slots[self.count :])
+        return sum(self._slots[self.count : 2 * self.count])
+
+    # Stream work (app/batcher.py: REST work waits while another process predicts stream frames)
+
+    def set_stream_tracks(self, tracks: int) -> None:
+        """This process's tracks of stream frames queued or being predicted."""
+        assert self.index is not None, "not a member process"
+        self._slots[2 * self.count + self.index] = tracks
+
+    def stream_tracks_elsewhere(self) -> int:
+        """Tracks of stream frames queued or being predicted in the host's other processes."""
+        assert self.index is not None, "not a member process"
+        start = 2 * self.count
+        return sum(self._slots[start : start + self.count]) - self._slots[start + self.index]
 
     def reset(self, index: int) -> None:
         """Clears a dead process's slots before its replacement starts."""
-        self._slots[index] = 0
-        self._slots[self.count + index] = 0
+        for kind in range(SLOT_KINDS):
+            self._slots[kind * self.count + index] = 0
 
 
 def _family(host: str) -> socket.AddressFamily:

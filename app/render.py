@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from pydantic_core import to_json
 
-from app.core.contract import INTENTIONS
+from app.core.contract import DT_S, HORIZON_STEPS, INTENTIONS
 from app.predictor import Predictions
 
 ANSWER_DECIMALS = 3
@@ -32,9 +32,10 @@ def _rounded(values: np.ndarray) -> list:
 
 
 def prediction_dicts(
-    track_ids: Sequence[str], history_steps: np.ndarray, predictions: Predictions
+    track_ids: Sequence[str], history_steps: np.ndarray, predictions: Predictions, compact: bool = False
 ) -> list[dict[str, Any]]:
-    """One TrackPrediction dict per track, in the given order.
+    """One TrackPrediction dict per track, in the given order (compact: CompactTrackPrediction,
+    without `trajectory`).
 
     history_steps: (N,) int, the steps of history each track was predicted from (Scene.history_steps);
     predictions: probabilities (N, 3), mode_x / mode_y (N, 3, H) m in INTENTIONS order, time_s (H,);
@@ -68,19 +69,19 @@ def prediction_dicts(
         modes = [
             {"intention": INTENTIONS[k], "probability": p[k], "x": xs[k], "y": ys[k], **spreads[k]} for k in order[i]
         ]
-        best = order[i][0]
-        out.append(
-            {
-                "track_id": track_id,
-                "history_steps": steps[i],
-                "intention": dict(zip(INTENTIONS, p, strict=True)),
-                # The spreads go with the modes only: modes[0] is this trajectory's, with them. Sent
-                # here too they were 100 more numbers per track to render and send
-                # (docs/PERFORMANCE.md, "Spreads: what they cost").
-                "trajectory": {"t": t, "x": xs[best], "y": ys[best]},
-                "modes": modes,
-            }
-        )
+        prediction = {
+            "track_id": track_id,
+            "history_steps": steps[i],
+            "intention": dict(zip(INTENTIONS, p, strict=True)),
+        }
+        if not compact:
+            best = order[i][0]
+            # The spreads go with the modes only: modes[0] is this trajectory's, with them. Sent
+            # here too they were 100 more numbers per track to render and send
+            # (docs/PERFORMANCE.md, "Spreads: what they cost").
+            prediction["trajectory"] = {"t": t, "x": xs[best], "y": ys[best]}
+        prediction["modes"] = modes
+        out.append(prediction)
     return out
 
 
@@ -91,14 +92,23 @@ def predict_response(
     return to_json({"model": model, "predictions": prediction_dicts(track_ids, history_steps, predictions)})
 
 
+HORIZON_T = [round(DT_S * (k + 1), ANSWER_DECIMALS) for k in range(HORIZON_STEPS)]
+"""s after the last observed step, as every answer's trajectory.t (Predictions.time_s, rounded)."""
+
+
 def stream_answer(
     t: float,
     track_ids: Sequence[str],
     history_steps: np.ndarray,
     warming_up: Sequence[str],
     predictions: Predictions | None,
+    compact: bool = False,
 ) -> bytes:
-    """One frame's answer on WS /v1/stream (StreamAnswer) as JSON bytes; history_steps (N,) as in
-    prediction_dicts."""
-    rendered = prediction_dicts(track_ids, history_steps, predictions) if predictions is not None else []
+    """One frame's answer on WS /v1/stream as JSON bytes: StreamAnswer, or with compact
+    CompactStreamAnswer (the times once, no trajectory beside modes[0]); history_steps (N,) as in
+    prediction_dicts. `t` is the first key either way (clients may read it without parsing)."""
+    rendered = prediction_dicts(track_ids, history_steps, predictions, compact) if predictions is not None else []
+    if compact:
+        horizon_t = HORIZON_T if predictions is None else _rounded(predictions.time_s)
+        return to_json({"t": t, "horizon_t": horizon_t, "predictions": rendered, "warming_up": list(warming_up)})
     return to_json({"t": t, "predictions": rendered, "warming_up": list(warming_up)})

@@ -424,6 +424,45 @@ class StreamAnswer(BaseModel):
     )
 
 
+class CompactTrackPrediction(BaseModel):
+    """A TrackPrediction without `trajectory` (it is `modes[0]`, and its times are the answer's
+    `horizon_t`): a compact stream answer's (docs/API.md, "Compact stream answers")."""
+
+    track_id: TrackId
+    history_steps: int = Field(ge=MIN_HISTORY_STEPS, le=HISTORY_STEPS, description="As in TrackPrediction.")
+    intention: IntentionProbabilities  # type: ignore[valid-type]
+    modes: list[Mode] = Field(description="All intentions, most probable first: modes[0] is the trajectory.")
+
+
+def _compact(prediction: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in prediction.items() if key != "trajectory"}
+
+
+class CompactStreamAnswer(BaseModel):
+    """The answer to each frame on WS /v1/stream?compact=true: the same content as StreamAnswer,
+    each number once (about 40 % fewer bytes to render, send and parse)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "t": 12.3,
+                    "horizon_t": EXAMPLE_PREDICTION["trajectory"]["t"],
+                    "predictions": [_compact(EXAMPLE_PREDICTION)],
+                    "warming_up": ["832"],
+                }
+            ]
+        }
+    )
+
+    t: float = Field(description="The frame's time, s.")
+    horizon_t: Horizon = Field(
+        description=f"Every mode's step times, s after the frame: {DT_S}, ..., {HORIZON_STEPS * DT_S:g}."
+    )
+    predictions: list[CompactTrackPrediction] = Field(description="As StreamAnswer's, without `trajectory`.")
+    warming_up: list[str] = Field(description="As StreamAnswer's.")
+
+
 class ErrorDetail(BaseModel):
     field: str | None
     message: str
@@ -436,6 +475,14 @@ class ErrorInfo(BaseModel):
     track_id: str | None = None
     details: list[ErrorDetail] | None = None
     retry_after_s: int | None = Field(default=None, description="With 503: when to try again, s.")
+    t: float | None = Field(default=None, description="With frame_skipped: the skipped stream frame's time, s.")
+    reason: Literal["deadline", "superseded"] | None = Field(
+        default=None,
+        description=(
+            "With frame_skipped: deadline (its inference could not finish within stream_deadline_ms of its "
+            "arrival), or superseded (a newer frame of the stream had already arrived)."
+        ),
+    )
 
 
 class ErrorResponse(BaseModel):

@@ -29,7 +29,7 @@ from starlette.types import Scope
 
 from app import render, security, world
 from app.admission import AdmissionMiddleware, RequestsInFlight
-from app.batcher import Batcher
+from app.batcher import Batcher, Lane
 from app.core.contract import (
     HISTORY_STEPS,
     MIN_HISTORY_STEPS,
@@ -38,7 +38,7 @@ from app.core.contract import (
     uses_surroundings,
 )
 from app.core.manifest import Manifest
-from app.errors import ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
+from app.errors import InvalidInput, ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
 from app.metrics import Metrics, MetricsMiddleware
 from app.predictor import Predictions, Predictor
 from app.processes import ProcessGroup
@@ -50,6 +50,7 @@ from app.schemas import (
     EXAMPLE_SHORT_Y,
     EXAMPLE_X,
     EXAMPLE_Y,
+    CompactStreamAnswer,
     ErrorResponse,
     Health,
     PredictRequest,
@@ -61,11 +62,13 @@ from app.schemas import (
 )
 from app.settings import Settings, get_settings
 from app.stream import StreamSession, StreamState
+from app.stream_connection import serve_connection
 from app.validation import parse_predict_request
 
 logger = logging.getLogger("trajpred.service")
 
 WS_CLOSE_TRY_AGAIN_LATER = 1013  # RFC 6455 registry: the server cannot take the connection now
+WS_CLOSE_POLICY_VIOLATION = 1008  # RFC 6455: a message (here the handshake's query) breaks the protocol
 
 
 class PredictorLike(Protocol):
@@ -188,6 +191,7 @@ class Runtime:
             inline_max_tracks=s.inline_max_tracks,
             retry_after_s=s.retry_after_s,
             metrics=self.metrics,
+            host_streams=self.group,  # stream frames come first across the host's processes
         )
         batcher.start()
         self.predictor, self.batcher, self.not_ready_reason = predictor, batcher, None
@@ -443,22 +447,23 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         with_context=runtime.uses_surroundings,
         min_steps=runtime.min_history_steps,
     )
-    session = StreamSession(state, runtime.batcher.submit, settings.max_ws_message_bytes)
+    try:
+        compact = _query_flag(websocket, "compact")
+    except InvalidInput as exc:
+        await websocket.send_text(to_json(exc.body()).decode())
+        await websocket.close(code=WS_CLOSE_POLICY_VIOLATION)
+        return
+    session = StreamSession(
+        state,
+        partial(runtime.batcher.submit, lane=Lane.STREAM),
+        settings.max_ws_message_bytes,
+        deadline_s=settings.stream_deadline_ms / 1000.0 if settings.stream_deadline_ms > 0 else None,
+        compact=compact,
+    )
     metrics = runtime.metrics
     metrics.open_streams.inc()
-    counted_tracks = 0
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                break
-            text = message.get("text")
-            replies, outcome = await session.handle(text if text is not None else message.get("bytes") or b"")
-            for reply in replies:
-                await websocket.send_text(reply.decode())
-            metrics.stream_messages.labels(outcome).inc()
-            metrics.stream_tracks.inc(state.track_count - counted_tracks)
-            counted_tracks = state.track_count
+        await serve_connection(websocket, session, metrics)
     except WebSocketDisconnect:
         pass
     except asyncio.CancelledError:
@@ -469,7 +474,16 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         logger.warning("stream ended by the shutdown while its client was not reading its answers")
     finally:
         metrics.open_streams.dec()
-        metrics.stream_tracks.dec(counted_tracks)
+
+
+def _query_flag(websocket: WebSocket, name: str) -> bool:
+    """A true / false query parameter of the connection (absent: false); InvalidInput names it."""
+    value = websocket.query_params.get(name)
+    if value is None or value.lower() in ("false", "0"):
+        return False
+    if value.lower() in ("true", "1"):
+        return True
+    raise InvalidInput(f"{name}: query parameter must be true or false, got {value!r}", field=name)
 
 
 class PlainRoute(Route):
@@ -514,9 +528,14 @@ previous frame, bad lane markings, over `max_ws_message_bytes`) is answered with
 `ErrorResponse` instead, and the connection stays open. A track refused alone (off the road, more
 than `max_tracks_per_stream`) gets an `ErrorResponse` naming its `track_id` before the frame's
 answer. Tracks unseen for `stream_track_timeout_s` of frame time are dropped.
+Streams are served ahead of REST. A frame whose inference cannot finish within `stream_deadline_ms`
+of its arrival, or behind which a newer frame of the connection is already waiting, is taken into
+the histories and answered with an `ErrorResponse` of code `frame_skipped` (its `t` and `reason`)
+instead of predictions. `/v1/stream?compact=true` answers each frame with a `CompactStreamAnswer`
+(the step times once, no `trajectory` beside `modes[0]`).
 """
 
-DOCUMENTED_MODELS = (PredictRequest, StreamFrame, StreamAnswer, ErrorResponse)
+DOCUMENTED_MODELS = (PredictRequest, StreamFrame, StreamAnswer, CompactStreamAnswer, ErrorResponse)
 """Schemas put into the OpenAPI components although no FastAPI-parsed parameter refers to them."""
 
 

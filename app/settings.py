@@ -154,6 +154,16 @@ class Settings(BaseSettings):
     max_tracks_per_stream: int = Field(
         default=1024, ge=1, description="Tracks one WebSocket connection may follow at once."
     )
+    # A 10 Hz sensor's frame is worth something until its next one; a frame that cannot be answered
+    # within this of its arrival is answered frame_skipped rather than late (app/stream.py).
+    stream_deadline_ms: float = Field(
+        default=100.0,
+        ge=0.0,
+        description=(
+            "A stream frame whose inference cannot finish within this long after its arrival is answered "
+            "frame_skipped (reason deadline) instead, ms; 0: no deadline."
+        ),
+    )
     stream_track_timeout_s: float = Field(
         default=1.0, gt=0.0, description="A stream track unseen for longer than this (frame time, s) is dropped."
     )

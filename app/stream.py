@@ -23,11 +23,19 @@ that a track alone in it is alone on the road. The ready ones are predicted, and
 sees the surrounding vehicles the ones still warming up are its context from their first frame on,
 read off the same grid (NaN before their first sample, by the same rule). Tracks not in the frame
 are not in its scene: a vehicle missed by the sensor is a missing neighbour.
+
+A frame is worth something only until the sensor's next one. Every frame is taken into the tracks'
+histories, but only one that can still be answered in time is predicted: a frame behind which a
+newer one of the same connection is already waiting is answered `frame_skipped` (reason
+`superseded`) without inference, and one whose inference cannot finish within `deadline_s` of its
+arrival is answered `frame_skipped` (reason `deadline`) by the batcher (app/batcher.py). So a
+client that sends faster than it is served gets its newest frames predicted, never a backlog.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -35,9 +43,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic_core import to_json
 
+from app.batcher import Deadline
 from app.core import road
 from app.core.contract import DT_S, HISTORY_STEPS
-from app.errors import InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
+from app.errors import FrameSkipped, InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
 from app.predictor import Predictions
 from app.render import stream_answer
 from app.scene import Scene
@@ -274,21 +283,40 @@ class StreamState:
         return check_road(frame.road, self.default_markings)
 
 
-Submit = Callable[[Scene, Callable[[Predictions], bytes]], Awaitable[bytes]]
-"""Batcher.submit: a frame's scene, finish -> finish's result."""
+Submit = Callable[..., Awaitable[bytes]]
+"""Batcher.submit in the stream lane: (a frame's scene, finish, deadline=Deadline | None) -> finish's result."""
 
 
 class StreamSession:
     """One connection's protocol: every message gets its frame answer, or one error if the whole
-    frame was refused; per-track errors come first, each as its own error message."""
+    frame was refused or skipped; per-track errors come first, each as its own error message.
 
-    def __init__(self, state: StreamState, submit: Submit, max_message_bytes: int):
+    deadline_s: how long after its arrival a frame's answer is still worth computing, s (None: no
+    deadline); compact: answer with CompactStreamAnswer (app/render.py)."""
+
+    def __init__(
+        self,
+        state: StreamState,
+        submit: Submit,
+        max_message_bytes: int,
+        deadline_s: float | None = None,
+        compact: bool = False,
+    ):
         self.state = state
         self.submit = submit
         self.max_message_bytes = max_message_bytes
+        self.deadline_s = deadline_s
+        self.compact = compact
 
-    async def handle(self, message: str | bytes) -> tuple[list[bytes], str]:
-        """Answers one client message: (messages to send in order, outcome for the metrics)."""
+    async def handle(
+        self, message: str | bytes, received_s: float | None = None, newer_waiting: bool = False
+    ) -> tuple[list[bytes], str]:
+        """Answers one client message: (messages to send in order, outcome for the metrics).
+
+        received_s: time.monotonic() s when the message arrived (the deadline counts from it; None:
+        now); newer_waiting: another message of this connection has arrived since, so this frame
+        is taken into the histories but not predicted."""
+        received_s = time.monotonic() if received_s is None else received_s
         try:
             size = len(message) if isinstance(message, bytes) else len(message.encode("utf-8"))
             if size > self.max_message_bytes:
@@ -296,12 +324,22 @@ class StreamSession:
             frame = parse_stream_frame(message)
             update = self.state.apply(frame)
             errors = [_error_json(e) for e in update.rejected]
+            compact = self.compact
             if not update.ready:
-                return errors + [stream_answer(update.t, [], update.history_steps, update.warming_up, None)], "ok"
+                empty = stream_answer(update.t, [], update.history_steps, update.warming_up, None, compact)
+                return errors + [empty], "ok"
             ready, steps, warming_up, t = update.ready, update.history_steps, update.warming_up, update.t
+            if newer_waiting:
+                skipped = FrameSkipped(
+                    f"t: frame {t} s was not predicted: a newer frame of this stream had already arrived (the "
+                    "service is behind the sensor); its positions are in the tracks' histories",
+                    t=t,
+                    reason="superseded",
+                )
+                return errors + [_error_json(skipped)], skipped.code
 
             def finish(predictions: Predictions) -> bytes:
-                return stream_answer(t, ready, steps, warming_up, predictions)
+                return stream_answer(t, ready, steps, warming_up, predictions, compact)
 
             world = self.state.world  # predicted in its road frame, answered in the world's
             scene = Scene(
@@ -314,7 +352,12 @@ class StreamSession:
                 road=world,
                 sensor_frame=True,  # every vehicle the sensor sees: one alone is alone on the road
             )
-            answer = await self.submit(scene, finish if world is None else in_world(world, finish))
+            try:
+                answer = await self.submit(
+                    scene, finish if world is None else in_world(world, finish), deadline=self._deadline(t, received_s)
+                )
+            except FrameSkipped as exc:  # the per-track errors still go first
+                return errors + [_error_json(exc)], exc.code
             return errors + [answer], "ok"
         except ServiceError as exc:
             return [_error_json(exc)], exc.code
@@ -322,6 +365,22 @@ class StreamSession:
             # A bug or a failed batch: answer this frame with an error, keep the connection.
             logger.exception("stream frame failed")
             return [_error_json(ServiceError("internal error"))], ServiceError.code
+
+    def _deadline(self, t: float, received_s: float) -> Deadline | None:
+        """Frame t's deadline, deadline_s after its arrival, or None without one."""
+        budget_s = self.deadline_s
+        if budget_s is None:
+            return None
+
+        def missed() -> ServiceError:
+            return FrameSkipped(
+                f"t: frame {t} s was not predicted: its inference could not finish within {1000 * budget_s:.0f} ms "
+                "of its arrival (stream_deadline_ms; the service is busy); its positions are in the tracks' histories",
+                t=t,
+                reason="deadline",
+            )
+
+        return Deadline(received_s + budget_s, missed)
 
 
 def _error_json(exc: ServiceError) -> bytes:

@@ -31,9 +31,12 @@ from benchmarks.goals import (
     BATCHED_THROUGHPUT,
     CONCURRENT_P99,
     CONCURRENT_THROUGHPUT,
+    MANY_STREAMS_P99,
     MEMORY,
+    REST_SHARE,
     SINGLE_P50,
     SINGLE_P99,
+    STREAM_BESIDE_REST_P99,
     STREAM_LOST,
     STREAM_P99,
     WORLD_P50,
@@ -61,6 +64,12 @@ class Scenario:
     world: bool = False  # http: histories in world coordinates on a curve, with the request's road
     rest_clients: int = 0  # mixed: closed-loop single-track REST clients beside the streams
     scales: bool = False  # more clients / connections beyond REFERENCE_PROCESSES server processes
+    compact: bool = False  # stream: /v1/stream?compact=true (the service only: the baseline has no such answer)
+
+    @property
+    def service_only(self) -> bool:
+        """Measured on the service alone: the naive baseline has nothing to compare (roads, compact answers)."""
+        return self.world or self.compact
 
     @property
     def title(self) -> str:
@@ -92,6 +101,15 @@ SCENARIOS = (
     # baseline, on uvicorn's defaults as a first version would be, accepts it. One sensor of 200
     # tracks is one connection whatever the processes: it does not scale.
     Scenario("ws200", "WS /v1/stream, 1 connection x 200 tracks at 10 Hz", "stream", 1, 200),
+    # The same with compact answers (each number once): what rendering, sending and parsing cost.
+    Scenario(
+        "ws200_compact",
+        "WS /v1/stream?compact=true, 1 connection x 200 tracks at 10 Hz",
+        "stream",
+        1,
+        200,
+        compact=True,
+    ),
     Scenario(
         "ws10x20",
         "WS /v1/stream, {concurrency} connections x {tracks} tracks at 10 Hz",
@@ -111,6 +129,16 @@ SCENARIOS = (
         20,
         rest_clients=8,
         scales=True,
+    ),
+    # One sensor of 200 tracks while 16 clients send single tracks: streams must come first.
+    Scenario(
+        "mixed200",
+        "WS /v1/stream, {concurrency} connection x {tracks} tracks at 10 Hz, with {rest_clients} single-track "
+        "REST clients",
+        "mixed",
+        1,
+        200,
+        rest_clients=16,
     ),
 )
 STREAM_RATE_HZ = 10.0
@@ -255,7 +283,7 @@ def bench_server(
         print(f"[{name}] {out.processes} server process(es), pids {process.pids()}", file=sys.stderr)
         markings = list(manifest.road.markings)
         for scenario in out.scenarios():
-            if scenario.world and name != "service":
+            if scenario.service_only and name != "service":
                 continue  # "—" in the table: nothing to compare with
             process.wait_idle()  # a backlog from the previous scenario is not this one's load
             before = (process.cpu_seconds(), server.machine_cpu_busy_seconds(), _children_cpu_s(resource))
@@ -322,7 +350,7 @@ def scenario_spec(scenario: Scenario, process, client: str, args: argparse.Names
     return {
         **base,
         "kind": "stream",
-        "url": f"ws://127.0.0.1:{process.port}/v1/stream",
+        "url": f"ws://127.0.0.1:{process.port}/v1/stream" + ("?compact=true" if scenario.compact else ""),
         "connections": scenario.concurrency,
         "tracks_per_connection": scenario.tracks,
         "rate_hz": STREAM_RATE_HZ,
@@ -472,21 +500,38 @@ ROWS = (
     Row("ws200", "frame-to-answer p99", "p99_ms", "ms", False),
     Row("ws200", "frames late", "late", "frames", False),
     Row("ws200", "frames dropped", "dropped", "frames", False),
+    Row("ws200", "frames skipped", "skipped", "frames", False),
     Row("ws200", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
+    Row("ws200_compact", "frame-to-answer p50", "p50_ms", "ms", False),
+    Row("ws200_compact", "frame-to-answer p99", "p99_ms", "ms", False),
+    Row("ws200_compact", "frames late", "late", "frames", False),
+    Row("ws200_compact", "frames dropped", "dropped", "frames", False),
+    Row("ws200_compact", "frames skipped", "skipped", "frames", False),
     Row("ws10x20", "frame-to-answer p50", "p50_ms", "ms", False),
     Row("ws10x20", "frame-to-answer p99", "p99_ms", "ms", False),
     Row("ws10x20", "frames late", "late", "frames", False),
     Row("ws10x20", "frames dropped", "dropped", "frames", False),
+    Row("ws10x20", "frames skipped", "skipped", "frames", False),
     Row("ws10x20", "answered in time", "on_time_tracks_per_s", "track predictions/s", True),
     Row("mixed", "stream frame-to-answer p50", "stream_p50_ms", "ms", False),
     Row("mixed", "stream frame-to-answer p99", "stream_p99_ms", "ms", False),
     Row("mixed", "stream frames late", "stream_late", "frames", False),
     Row("mixed", "stream frames dropped", "stream_dropped", "frames", False),
+    Row("mixed", "stream frames skipped", "stream_skipped", "frames", False),
     Row("mixed", "REST throughput", "rest_requests_per_s", "req/s", True),
     Row("mixed", "REST p50", "rest_p50_ms", "ms", False),
     Row("mixed", "REST p99", "rest_p99_ms", "ms", False),
+    Row("mixed200", "stream frame-to-answer p50", "stream_p50_ms", "ms", False),
+    Row("mixed200", "stream frame-to-answer p99", "stream_p99_ms", "ms", False),
+    Row("mixed200", "stream frames late", "stream_late", "frames", False),
+    Row("mixed200", "stream frames dropped", "stream_dropped", "frames", False),
+    Row("mixed200", "stream frames skipped", "stream_skipped", "frames", False),
+    Row("mixed200", "REST throughput", "rest_requests_per_s", "req/s", True),
+    Row("mixed200", "REST answered 200", "rest_requests", "requests", True),
+    Row("mixed200", "REST answered otherwise (503: refused)", "rest_errors", "requests", False),
+    Row("mixed200", "REST p99", "rest_p99_ms", "ms", False),
 )
-FRAME_COUNTS = ("late", "dropped", "stream_late", "stream_dropped")
+FRAME_COUNTS = ("late", "dropped", "skipped", "stream_late", "stream_dropped", "stream_skipped")
 """Row keys counted in frames, shown as "k of n" beside the scenario's frames."""
 THROUGHPUT_KEYS = {
     "single": "requests_per_s",
@@ -527,13 +572,25 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
         value = _value(service, scenario, key)
         return None if value == "failed" else value
 
-    def stream_goal(key: str) -> tuple[str, bool | None, str]:
-        p99, late, dropped, frames = (v(key, k) for k in ("p99_ms", "late", "dropped", "frames"))
-        lost = None if late is None or dropped is None else late + dropped
+    def stream_goal(key: str, p99_goal=STREAM_P99, prefix: str = "") -> tuple[str, bool | None, str]:
+        p99, late, dropped, skipped, frames = (
+            v(key, prefix + k) for k in ("p99_ms", "late", "dropped", "skipped", "frames")
+        )
+        lost = None if late is None or dropped is None else late + dropped + (skipped or 0)
         return (
-            f"{title[key]}: {STREAM_P99.label}, {STREAM_LOST.label}",
-            all_met(STREAM_P99.met(p99), STREAM_LOST.met(lost)),
-            f"p99 {_fmt(p99)} ms, {_fmt(late)} late and {_fmt(dropped)} dropped of {_fmt(frames)}",
+            f"{title[key]}: {p99_goal.label}, {STREAM_LOST.label}",
+            all_met(p99_goal.met(p99), STREAM_LOST.met(lost)),
+            f"p99 {_fmt(p99)} ms, {_fmt(late)} late, {_fmt(dropped)} dropped and {_fmt(skipped)} skipped of "
+            f"{_fmt(frames)}",
+        )
+
+    def rest_share_goal(key: str) -> tuple[str, bool | None, str]:
+        beside, alone = v(key, "rest_requests_per_s"), v("c32", "requests_per_s")
+        share = None if beside is None or not alone else beside / alone
+        return (
+            f"{title[key]}: {REST_SHARE.label}",
+            REST_SHARE.met(share),
+            f"{_fmt(beside)} req/s, ×{_fmt(share)} of {_fmt(alone)}",
         )
 
     title = titles(service)
@@ -565,7 +622,10 @@ def goals(service: ServerRun, baseline: ServerRun) -> list[tuple[str, bool | Non
             f"{_fmt(v('batch64', 'tracks_per_s'))} track predictions/s",
         ),
         stream_goal("ws200"),
-        stream_goal("ws10x20"),
+        stream_goal("ws200_compact"),
+        stream_goal("ws10x20", MANY_STREAMS_P99),
+        stream_goal("mixed200", STREAM_BESIDE_REST_P99, "stream_"),
+        rest_share_goal("mixed200"),
         (
             f"whole service (all {service.processes} processes): {MEMORY.label}",
             MEMORY.met(None if memory is None else memory / 1e6),

@@ -57,7 +57,10 @@ WORLD_P50 = Goal("p50", "<=", 1.2, "× the road-aligned p50")  # single_world: t
 CONCURRENT_THROUGHPUT = Goal("throughput", ">=", 2500, "req/s")  # c32
 CONCURRENT_P99 = Goal("p99", "<=", 20, "ms")  # c32
 BATCHED_THROUGHPUT = Goal("throughput", ">=", 5000, "track predictions/s")  # batch64
-STREAM_P99 = Goal("frame-to-answer p99", "<=", 50, "ms")  # ws200 and ws10x20, with STREAM_LOST
-STREAM_LOST = Goal("frames late or dropped", "==", 0)
+STREAM_P99 = Goal("frame-to-answer p99", "<=", 50, "ms")  # ws200 (and compact), with STREAM_LOST
+MANY_STREAMS_P99 = Goal("frame-to-answer p99", "<=", 40, "ms")  # ws10x20, with STREAM_LOST
+STREAM_BESIDE_REST_P99 = Goal("frame-to-answer p99", "<=", 100, "ms")  # mixed200, with STREAM_LOST
+STREAM_LOST = Goal("frames late, dropped or skipped", "==", 0)
+REST_SHARE = Goal("REST throughput", ">=", 0.6, "× the 32-client throughput alone")  # mixed200 against c32
 MEMORY = Goal("peak PSS", "<=", 250, "MB")  # the whole service, all its processes: the largest PSS sum sampled
 BASELINE_THROUGHPUT = Goal("throughput", ">=", 3, "× the baseline's")  # per scenario, at an equal or lower p99

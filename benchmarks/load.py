@@ -163,7 +163,9 @@ def check_predict_answer(body: bytes, n_tracks: int) -> None:
     for p in predictions:
         assert sorted(m["intention"] for m in p["modes"]) == sorted(INTENTIONS), p["modes"]
         assert all(len(m["x"]) == len(m["y"]) == HORIZON_STEPS for m in p["modes"])
-        assert len(p["trajectory"]["t"]) == HORIZON_STEPS
+        # A compact stream answer has the times once, beside the predictions, and no trajectory.
+        times = p["trajectory"]["t"] if "trajectory" in p else answer["horizon_t"]
+        assert len(times) == HORIZON_STEPS
 
 
 # REST with httpx ----------------------------------------------------------------------------------
@@ -338,10 +340,21 @@ def _frame_time(message: bytes) -> float | None:
     return float(message[5 : message.index(b",")])
 
 
+def _skipped_time(message: bytes) -> float | None:
+    """The `t` of a frame_skipped error (the service answered the frame without predicting it:
+    past its deadline, or behind a newer frame), None for anything else."""
+    if b'"frame_skipped"' not in message:
+        return None
+    error = json.loads(message).get("error") or {}
+    return error.get("t") if error.get("code") == "frame_skipped" else None
+
+
 def _check_stream_answer(message: bytes, n_tracks: int) -> None:
     answer = json.loads(message)
     assert not answer["warming_up"], f"still warming up: {answer['warming_up'][:5]}"
-    check_predict_answer(json.dumps({"predictions": answer["predictions"]}).encode(), n_tracks)
+    check_predict_answer(
+        json.dumps({k: v for k, v in answer.items() if k in ("predictions", "horizon_t")}).encode(), n_tracks
+    )
 
 
 class _StartLine:
@@ -379,6 +392,7 @@ async def _stream_connection(spec: dict[str, Any], index: int, start_line: _Star
     by_time = {round(k * DT_S, 3): k - warm_frames for k in range(warm_frames, warm_frames + n_frames)}
     sent: list[float | None] = [None] * n_frames
     answered: list[float | None] = [None] * n_frames
+    skipped: list[bool] = [False] * n_frames
     problems: list[str] = []
     compression = "deflate" if spec.get("ws_compression", "deflate") == "deflate" else None
     async with connect(
@@ -398,8 +412,12 @@ async def _stream_connection(spec: dict[str, Any], index: int, start_line: _Star
                     message = await ws.recv(decode=False)
                     now = loop.time()
                     t = _frame_time(message)
-                    if t is None:  # an error answer: that frame is dropped
-                        problems.append(message[:300].decode(errors="replace"))
+                    if t is None:
+                        skipped_t = _skipped_time(message)
+                        if skipped_t is not None:  # answered, not predicted
+                            skipped[by_time[round(skipped_t, 3)]] = True
+                            continue
+                        problems.append(message[:300].decode(errors="replace"))  # an error: the frame is dropped
                         continue
                     m = by_time[round(t, 3)]
                     if received == 0:
@@ -423,7 +441,7 @@ async def _stream_connection(spec: dict[str, Any], index: int, start_line: _Star
             pass
         receiver.cancel()
         await asyncio.gather(receiver, return_exceptions=True)
-    return {"due": due, "sent": sent, "answered": answered, "problems": problems}
+    return {"due": due, "sent": sent, "answered": answered, "skipped": skipped, "problems": problems}
 
 
 async def _stream_async(spec: dict[str, Any]) -> dict[str, Any]:
@@ -435,13 +453,16 @@ async def _stream_async(spec: dict[str, Any]) -> dict[str, Any]:
     )
     period = 1.0 / spec["rate_hz"]
     measure_from = start_line.start + spec["warmup_s"]
-    latencies, frames, late, dropped, on_time, problems = [], 0, 0, 0, 0, []
+    latencies, frames, late, dropped, skipped, on_time, problems = [], 0, 0, 0, 0, 0, []
     for c in per_connection:
         problems += c["problems"]
-        for due, sent, answered in zip(c["due"], c["sent"], c["answered"], strict=True):
+        for due, sent, answered, was_skipped in zip(c["due"], c["sent"], c["answered"], c["skipped"], strict=True):
             if due < measure_from - 1e-9:
                 continue
             frames += 1
+            if was_skipped:
+                skipped += 1
+                continue
             if answered is None or sent is None:
                 dropped += 1
                 continue
@@ -458,6 +479,7 @@ async def _stream_async(spec: dict[str, Any]) -> dict[str, Any]:
         "answered": len(latencies),
         "late": late,
         "dropped": dropped,
+        "skipped": skipped,
         "on_time_tracks_per_s": on_time * spec["tracks_per_connection"] / spec["duration_s"],
         "problems": problems[:5],
         **latency_summary(latencies),

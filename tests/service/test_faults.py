@@ -165,41 +165,43 @@ def test_sigterm_lets_requests_in_flight_finish_and_refuses_new_ones(untrained_m
 
 @pytest.mark.slow
 def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_model_dir, tmp_path):
-    # The client floods frames and reads nothing, so the handler ends up blocked sending an answer
-    # and uvicorn has to cancel it once its graceful shutdown times out.
-    from websockets.sync.client import connect
-
+    # The client sends frames and reads nothing (not even into a library's buffer), so the
+    # handler ends up blocked sending an answer and uvicorn has to cancel it once its graceful
+    # shutdown times out.
     from app.cli_serve import GRACEFUL_SHUTDOWN_S
+    from tests.service.raw_ws import NeverReadingClient
     from tests.service.test_stream_abuse import _answered_frames, _frame
 
     s = Server(untrained_model_dir, tmp_path / "serve.log")
     stop = threading.Event()
     try:
         s.wait_ready()
-        with connect(s.url.replace("http://", "ws://") + "/v1/stream", max_size=None) as ws:
+        ws = NeverReadingClient("127.0.0.1", s.port)
 
-            def flood() -> None:
-                try:
-                    for k in range(100_000):
-                        if stop.is_set():
-                            return
-                        ws.send(json.dumps(_frame(0.1 * k, 100)))
-                except Exception:
-                    pass  # the server closed the connection under it
+        def send_frames() -> None:
+            try:
+                for k in range(100_000):
+                    if stop.is_set():
+                        return
+                    ws.send_text(json.dumps(_frame(0.1 * k, 100)))
+                    time.sleep(0.03)  # paced: each frame predicted, not superseded by the next
+            except Exception:
+                pass  # the server closed the connection under it
 
-            sender = threading.Thread(target=flood, daemon=True)
-            sender.start()
-            # Until the server holds back: its answered-frame count stops growing for a second
-            # once the socket buffers are full both ways and the handler waits to send.
-            counts: list[float] = []
-            deadline = time.monotonic() + 30.0
-            while not (len(counts) > 4 and counts[-1] > 0 and counts[-1] == counts[-5]):
-                assert time.monotonic() < deadline, f"the server never held back: {counts[-5:]}"
-                time.sleep(0.25)
-                counts.append(_answered_frames(s))
-            s.process.send_signal(signal.SIGTERM)
-            code = s.process.wait(GRACEFUL_SHUTDOWN_S + 10)
-            stop.set()
+        sender = threading.Thread(target=send_frames, daemon=True)
+        sender.start()
+        # Until the server holds back: its answered-frame count stops growing for a second once
+        # the socket buffers are full and the handler waits to send.
+        counts: list[float] = []
+        deadline = time.monotonic() + 60.0
+        while not (len(counts) > 4 and counts[-1] > 0 and counts[-1] == counts[-5]):
+            assert time.monotonic() < deadline, f"the server never held back: {counts[-5:]}"
+            time.sleep(0.25)
+            counts.append(_answered_frames(s))
+        s.process.send_signal(signal.SIGTERM)
+        code = s.process.wait(GRACEFUL_SHUTDOWN_S + 10)
+        stop.set()
+        ws.close()
     finally:
         stop.set()
         s.stop()

@@ -47,6 +47,26 @@ def test_a_forked_process_counts_into_the_block_the_others_read():
     assert group.in_flight() == 0
 
 
+def test_stream_work_is_published_per_process_and_read_as_the_others_sum():
+    group = ProcessGroup(3, metrics_dir=None)
+    group.index = 0
+    group.set_stream_tracks(5)
+    group.set_ready(True)
+
+    def other_process() -> None:
+        group.index = 1
+        group.set_stream_tracks(200)
+
+    assert in_child(other_process) == 0
+    assert group.stream_tracks_elsewhere() == 200  # its own 5 are not "elsewhere"
+    assert group.ready_count() == 1 and group.in_flight() == 0  # the other slots are untouched
+    group.index = 1
+    assert group.stream_tracks_elsewhere() == 5
+    group.reset(1)  # a dead process's frames do not hold the others' REST work
+    group.index = 0
+    assert group.stream_tracks_elsewhere() == 0
+
+
 class OtherProcesses:
     """A host counter whose other processes hold `others` requests."""
 

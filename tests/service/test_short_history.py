@@ -227,7 +227,7 @@ def test_a_lone_rest_track_has_unknown_surroundings_a_lone_stream_vehicle_observ
 def test_every_stream_scene_is_a_sensor_frame():
     submitted: list[Scene] = []
 
-    async def submit(scene, finish):
+    async def submit(scene, finish, **_):
         submitted.append(scene)
         return b"{}"
 
