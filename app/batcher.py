@@ -51,6 +51,7 @@ from app.core import contract
 from app.errors import Overloaded, ServiceError, ShuttingDown
 from app.metrics import Metrics
 from app.predictor import Predictions
+from app.render import PieceRenderer
 from app.scene import Scene
 
 logger = logging.getLogger("trajpred.batcher")
@@ -109,6 +110,10 @@ class _Job:
     remaining: int
     lane: Lane = Lane.REST
     deadline: Deadline | None = None
+    # finish is a PieceRenderer and the job's pieces are contiguous row ranges (one road): each
+    # piece is rendered by the worker that predicted it, into pieces {first row: bytes}.
+    by_piece: bool = False
+    pieces: dict[int, bytes] = field(default_factory=dict)
     probabilities: np.ndarray = field(init=False)  # (N, 3)
     mode_x: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
     mode_y: np.ndarray = field(init=False)  # (N, 3, HORIZON_STEPS) m
@@ -183,6 +188,10 @@ class Batcher:
         # Tracks/s one worker gets through (inference and rendering), a moving average over its
         # batches; None until the first batch is done, and until then no wait is estimated.
         self._worker_rate: float | None = None
+        # The same over stream batches only, for frames' deadlines: a frame's batches are full
+        # (max_batch_tracks) where REST's are often single tracks, whose per-track cost (a call's
+        # fixed overhead on one track) would make every large frame look late.
+        self._stream_rate: float | None = None
         self._busy_workers = 0  # workers between taking a batch and finishing it
 
     @property
@@ -270,6 +279,7 @@ class Batcher:
         loop = asyncio.get_running_loop()
         future = loop.create_future()
         job = _Job(scene=scene, finish=finish, loop=loop, future=future, remaining=n, lane=lane, deadline=deadline)
+        job.by_piece = isinstance(finish, PieceRenderer) and len(groups) == 1
         now = time.monotonic()
         pieces = [
             _Piece(job=job, rows=rows, road_key=key, markings=m, enqueued=now) for key, (m, rows) in groups.items()
@@ -396,11 +406,12 @@ class Batcher:
     def _skip_late_frames(self) -> None:
         """Answers every queued stream frame that would finish after its deadline with the
         deadline's error, and drops its queued rows (under the lock). "Would finish": now plus its
-        queued rows and those ahead of them at the workers' measured rate."""
+        queued rows and those ahead of them at the rate measured on stream batches (before the first
+        one, a frame is late once its deadline has passed)."""
         queue = self._queues[Lane.STREAM]
         if not queue or not any(piece.job.deadline is not None for piece in queue):
             return
-        rate = self._worker_rate
+        rate = self._stream_rate
         per_track_s = 1.0 / (rate * self.workers) if rate else 0.0
         now, ahead, late = time.monotonic(), 0, set()
         for piece in queue:
@@ -437,8 +448,9 @@ class Batcher:
                         self._cond.notify()  # REST work may have waited for this batch
         rate = tracks / max(time.monotonic() - started, 1e-6)
         with self._cond:
-            previous = self._worker_rate
-            self._worker_rate = rate if previous is None else previous + RATE_SMOOTHING * (rate - previous)
+            self._worker_rate = _smoothed(self._worker_rate, rate)
+            if batch[0].job.lane == Lane.STREAM:
+                self._stream_rate = _smoothed(self._stream_rate, rate)
 
     def _process_groups(self, batch: list[_Piece], started: float) -> None:
         groups: dict[bytes | None, list[_Piece]] = {}
@@ -481,6 +493,8 @@ class Batcher:
                             )
                     job.sigma_x[rows] = predictions.sigma_x[span]
                     job.sigma_y[rows] = predictions.sigma_y[span]
+                if job.by_piece and not self._render_piece(job, rows, _rows_of(predictions, span)):
+                    continue  # the job failed
                 with self._cond:
                     job.remaining -= len(rows)
                     done = job.remaining == 0 and not job.failed
@@ -523,7 +537,31 @@ class Batcher:
                     self._fail(job, exc)
             return job.neighbours
 
+    def _render_piece(self, job: _Job, rows: np.ndarray, predictions: Predictions) -> bool:
+        """Renders a piece of a by_piece job (rows: contiguous); False if that failed the job."""
+        assert isinstance(job.finish, PieceRenderer)
+        try:
+            with self.metrics.stage("serialise"):
+                rendered = job.finish.rows(slice(int(rows[0]), int(rows[-1]) + 1), predictions)
+        except Exception as exc:
+            logger.exception("rendering predictions failed")
+            self._fail(job, exc)
+            return False
+        with self._cond:
+            job.pieces[int(rows[0])] = rendered
+        return True
+
     def _complete(self, job: _Job) -> None:
+        if job.by_piece:
+            assert isinstance(job.finish, PieceRenderer)
+            try:
+                result = job.finish.whole([job.pieces[start] for start in sorted(job.pieces)])
+            except Exception as exc:
+                logger.exception("rendering predictions failed")
+                self._fail(job, exc)
+                return
+            _resolve(job, result, None)
+            return
         assert job.time_s is not None
         predictions = Predictions(
             job.probabilities, job.mode_x, job.mode_y, job.time_s, sigma_x=job.sigma_x, sigma_y=job.sigma_y
@@ -543,6 +581,23 @@ class Batcher:
                 return
             job.failed = True
         _resolve(job, None, exc)
+
+
+def _rows_of(predictions: Predictions, span: slice) -> Predictions:
+    """The predictions of rows `span` of a batch."""
+    return Predictions(
+        predictions.probabilities[span],
+        predictions.mode_x[span],
+        predictions.mode_y[span],
+        predictions.time_s,
+        sigma_x=None if predictions.sigma_x is None else predictions.sigma_x[span],
+        sigma_y=None if predictions.sigma_y is None else predictions.sigma_y[span],
+    )
+
+
+def _smoothed(average: float | None, value: float) -> float:
+    """The moving average of tracks/s after one more batch (the first batch starts it)."""
+    return value if average is None else average + RATE_SMOOTHING * (value - average)
 
 
 def _group_by_road(scene: Scene) -> dict[bytes | None, tuple[np.ndarray | None, np.ndarray]]:

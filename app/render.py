@@ -9,7 +9,7 @@ model per track. The shapes are those of app/schemas.py (TrackPrediction); a tes
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -85,30 +85,71 @@ def prediction_dicts(
     return out
 
 
-def predict_response(
-    model: dict[str, str], track_ids: Sequence[str], history_steps: np.ndarray, predictions: Predictions
-) -> bytes:
-    """The POST /v1/predict body (PredictResponse) as JSON bytes; history_steps (N,) as in prediction_dicts."""
-    return to_json({"model": model, "predictions": prediction_dicts(track_ids, history_steps, predictions)})
-
-
 HORIZON_T = [round(DT_S * (k + 1), ANSWER_DECIMALS) for k in range(HORIZON_STEPS)]
 """s after the last observed step, as every answer's trajectory.t (Predictions.time_s, rounded)."""
 
 
-def stream_answer(
-    t: float,
-    track_ids: Sequence[str],
-    history_steps: np.ndarray,
-    warming_up: Sequence[str],
-    predictions: Predictions | None,
-    compact: bool = False,
-) -> bytes:
-    """One frame's answer on WS /v1/stream as JSON bytes: StreamAnswer, or with compact
-    CompactStreamAnswer (the times once, no trajectory beside modes[0]); history_steps (N,) as in
-    prediction_dicts. `t` is the first key either way (clients may read it without parsing)."""
-    rendered = prediction_dicts(track_ids, history_steps, predictions, compact) if predictions is not None else []
-    if compact:
-        horizon_t = HORIZON_T if predictions is None else _rounded(predictions.time_s)
-        return to_json({"t": t, "horizon_t": horizon_t, "predictions": rendered, "warming_up": list(warming_up)})
-    return to_json({"t": t, "predictions": rendered, "warming_up": list(warming_up)})
+class PieceRenderer:
+    """An answer rendered piece by piece: the batcher renders each batch's rows on the worker
+    thread that predicted them, while the other workers still run the networks on theirs, and
+    joins the pieces once the last one is done (app/batcher.py). Rendering a 200-track answer
+    took 15-18 ms here, most of a 10 Hz frame's budget if done after the last batch.
+
+    Called with every row's predictions at once (a lone request run inline, a scene on several
+    roads), it renders the same bytes in one go. convert: applied to each piece's predictions
+    first (world coordinates: app.world.predictions_to_world)."""
+
+    def __init__(
+        self,
+        track_ids: Sequence[str],
+        history_steps: np.ndarray,
+        convert: Callable[[Predictions], Predictions] | None = None,
+        compact: bool = False,
+    ):
+        self.track_ids = tuple(track_ids)  # (N,)
+        self.history_steps = np.asarray(history_steps)  # (N,) int
+        self.convert = convert
+        self.compact = compact
+
+    def rows(self, rows: slice, predictions: Predictions) -> bytes:
+        """The JSON of rows `rows` (a contiguous slice of the N tracks), whose predictions these
+        are, as comma-separated TrackPrediction objects (an array's inside)."""
+        if self.convert is not None:
+            predictions = self.convert(predictions)
+        dicts = prediction_dicts(self.track_ids[rows], self.history_steps[rows], predictions, self.compact)
+        return to_json(dicts)[1:-1]
+
+    def whole(self, pieces: Sequence[bytes]) -> bytes:
+        """The answer from every row's pieces, in row order."""
+        raise NotImplementedError
+
+    def __call__(self, predictions: Predictions) -> bytes:
+        return self.whole([self.rows(slice(0, len(self.track_ids)), predictions)])
+
+
+class PredictResponseRenderer(PieceRenderer):
+    """The POST /v1/predict body (PredictResponse), piece by piece."""
+
+    def __init__(self, model: dict[str, str], track_ids: Sequence[str], history_steps: np.ndarray, **kwargs: Any):
+        super().__init__(track_ids, history_steps, **kwargs)
+        self.model = model
+
+    def whole(self, pieces: Sequence[bytes]) -> bytes:
+        return b'{"model":' + to_json(self.model) + b',"predictions":[' + b",".join(pieces) + b"]}"
+
+
+class StreamAnswerRenderer(PieceRenderer):
+    """One frame's answer on WS /v1/stream (StreamAnswer, or compact CompactStreamAnswer), piece by piece."""
+
+    def __init__(
+        self, t: float, track_ids: Sequence[str], history_steps: np.ndarray, warming_up: Sequence[str], **kwargs: Any
+    ):
+        super().__init__(track_ids, history_steps, **kwargs)
+        self.t = t
+        self.warming_up = list(warming_up)
+
+    def whole(self, pieces: Sequence[bytes]) -> bytes:
+        head = b'{"t":' + to_json(self.t)
+        if self.compact:
+            head += b',"horizon_t":' + to_json(HORIZON_T)
+        return head + b',"predictions":[' + b",".join(pieces) + b'],"warming_up":' + to_json(self.warming_up) + b"}"

@@ -440,7 +440,7 @@ def _compact(prediction: dict[str, Any]) -> dict[str, Any]:
 
 class CompactStreamAnswer(BaseModel):
     """The answer to each frame on WS /v1/stream?compact=true: the same content as StreamAnswer,
-    each number once (about 40 % fewer bytes to render, send and parse)."""
+    each number once (a fifth fewer bytes to render, send and parse with spreads, more without)."""
 
     model_config = ConfigDict(
         json_schema_extra={

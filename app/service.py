@@ -418,9 +418,9 @@ async def predict(request: Request) -> Response:
             runtime.uses_surroundings,
             runtime.min_history_steps,
         )
-    finish = partial(render.predict_response, runtime.model_ref, scene.track_ids, scene.history_steps)
-    if scene.road is not None:  # predicted in the road's frame, answered in the world's
-        finish = world.in_world(scene.road, finish)
+    # Predicted in the road's frame; with a road, answered in the world's.
+    to_world = None if scene.road is None else partial(world.predictions_to_world, scene.road)
+    finish = render.PredictResponseRenderer(runtime.model_ref, scene.track_ids, scene.history_steps, convert=to_world)
     content = await runtime.batcher.submit(
         scene,
         finish,
@@ -449,6 +449,7 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
     )
     try:
         compact = _query_flag(websocket, "compact")
+        every_frame = _query_flag(websocket, "every_frame")  # an offline replay: nothing skipped
     except InvalidInput as exc:
         await websocket.send_text(to_json(exc.body()).decode())
         await websocket.close(code=WS_CLOSE_POLICY_VIOLATION)
@@ -457,8 +458,11 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         state,
         partial(runtime.batcher.submit, lane=Lane.STREAM),
         settings.max_ws_message_bytes,
-        deadline_s=settings.stream_deadline_ms / 1000.0 if settings.stream_deadline_ms > 0 else None,
+        deadline_s=settings.stream_deadline_ms / 1000.0
+        if settings.stream_deadline_ms > 0 and not every_frame
+        else None,
         compact=compact,
+        skip_superseded=not every_frame,
     )
     metrics = runtime.metrics
     metrics.open_streams.inc()
@@ -531,7 +535,8 @@ answer. Tracks unseen for `stream_track_timeout_s` of frame time are dropped.
 Streams are served ahead of REST. A frame whose inference cannot finish within `stream_deadline_ms`
 of its arrival, or behind which a newer frame of the connection is already waiting, is taken into
 the histories and answered with an `ErrorResponse` of code `frame_skipped` (its `t` and `reason`)
-instead of predictions. `/v1/stream?compact=true` answers each frame with a `CompactStreamAnswer`
+instead of predictions (`/v1/stream?every_frame=true`: never, for a client replaying a recording ahead of
+its answers). `/v1/stream?compact=true` answers each frame with a `CompactStreamAnswer`
 (the step times once, no `trajectory` beside `modes[0]`).
 """
 

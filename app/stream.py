@@ -39,6 +39,7 @@ import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from pydantic_core import to_json
@@ -47,12 +48,11 @@ from app.batcher import Deadline
 from app.core import road
 from app.core.contract import DT_S, HISTORY_STEPS
 from app.errors import FrameSkipped, InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
-from app.predictor import Predictions
-from app.render import stream_answer
+from app.render import StreamAnswerRenderer
 from app.scene import Scene
 from app.schemas import StreamFrame
 from app.validation import check_markings, parse_stream_frame
-from app.world import WorldRoad, check_road, in_world, samples_to_road
+from app.world import WorldRoad, check_road, predictions_to_world, samples_to_road
 
 logger = logging.getLogger("trajpred.stream")
 
@@ -292,7 +292,9 @@ class StreamSession:
     frame was refused or skipped; per-track errors come first, each as its own error message.
 
     deadline_s: how long after its arrival a frame's answer is still worth computing, s (None: no
-    deadline); compact: answer with CompactStreamAnswer (app/render.py)."""
+    deadline); skip_superseded: a frame behind which a newer one waits is skipped (off for a client
+    replaying a recording, which wants every frame); compact: answer with CompactStreamAnswer
+    (app/render.py)."""
 
     def __init__(
         self,
@@ -301,8 +303,10 @@ class StreamSession:
         max_message_bytes: int,
         deadline_s: float | None = None,
         compact: bool = False,
+        skip_superseded: bool = True,
     ):
         self.state = state
+        self.skip_superseded = skip_superseded
         self.submit = submit
         self.max_message_bytes = max_message_bytes
         self.deadline_s = deadline_s
@@ -326,10 +330,12 @@ class StreamSession:
             errors = [_error_json(e) for e in update.rejected]
             compact = self.compact
             if not update.ready:
-                empty = stream_answer(update.t, [], update.history_steps, update.warming_up, None, compact)
+                empty = StreamAnswerRenderer(
+                    update.t, [], update.history_steps, update.warming_up, compact=compact
+                ).whole([])
                 return errors + [empty], "ok"
             ready, steps, warming_up, t = update.ready, update.history_steps, update.warming_up, update.t
-            if newer_waiting:
+            if newer_waiting and self.skip_superseded:
                 skipped = FrameSkipped(
                     f"t: frame {t} s was not predicted: a newer frame of this stream had already arrived (the "
                     "service is behind the sensor); its positions are in the tracks' histories",
@@ -338,10 +344,10 @@ class StreamSession:
                 )
                 return errors + [_error_json(skipped)], skipped.code
 
-            def finish(predictions: Predictions) -> bytes:
-                return stream_answer(t, ready, steps, warming_up, predictions, compact)
-
             world = self.state.world  # predicted in its road frame, answered in the world's
+            to_world = None if world is None else partial(predictions_to_world, world)
+            finish = StreamAnswerRenderer(t, ready, steps, warming_up, convert=to_world, compact=compact)
+
             scene = Scene(
                 track_ids=tuple(ready),
                 x=update.x,
@@ -353,9 +359,7 @@ class StreamSession:
                 sensor_frame=True,  # every vehicle the sensor sees: one alone is alone on the road
             )
             try:
-                answer = await self.submit(
-                    scene, finish if world is None else in_world(world, finish), deadline=self._deadline(t, received_s)
-                )
+                answer = await self.submit(scene, finish, deadline=self._deadline(t, received_s))
             except FrameSkipped as exc:  # the per-track errors still go first
                 return errors + [_error_json(exc)], exc.code
             return errors + [answer], "ok"

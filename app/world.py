@@ -8,7 +8,6 @@ checked, so that a client sending the same road with every request pays for its 
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import TypeVar
@@ -156,9 +155,3 @@ def predictions_to_world(road: WorldRoad, predictions: Predictions) -> Predictio
         sigma_y=sigma_y,
         rho_xy=np.clip(rho, -1.0, 1.0),
     )
-
-
-def in_world(road: WorldRoad, finish: Callable[[Predictions], T]) -> Callable[[Predictions], T]:
-    """finish, given the predictions in world coordinates: the batcher's callback for a world
-    request (it runs on the worker thread, so the conversion does too)."""
-    return lambda predictions: finish(predictions_to_world(road, predictions))

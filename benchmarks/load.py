@@ -401,7 +401,8 @@ async def _stream_connection(spec: dict[str, Any], index: int, start_line: _Star
         for k in range(warm_frames):  # as fast as answered: nothing is predicted yet
             await ws.send(frames[k])
             answer = await asyncio.wait_for(ws.recv(decode=False), timeout=30.0)
-            assert _frame_time(answer) is not None, answer[:300]
+            # A model of short histories predicts from the 10th frame on: one may be skipped here.
+            assert _frame_time(answer) is not None or _skipped_time(answer) is not None, answer[:300]
         first_due = await start_line.arrive() + index * period / spec["connections"]  # sensors out of phase
         due = [first_due + m * period for m in range(n_frames)]
         all_answered = asyncio.Event()

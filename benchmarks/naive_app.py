@@ -63,6 +63,7 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, Manifest]:
         as_function(networks["intention"]),
         as_function(networks["trajectory"]),
         np.asarray(manifest.road.markings, dtype=np.float64),
+        tuple(manifest.contract["features"]),  # the model's inputs (a short-history model has more)
     )
     return pipeline, manifest
 

@@ -246,7 +246,8 @@ def predict_bag(
 
 
 async def _predict(messages, writer, connection, service_url: str, road: RoadFile, api_key: str | None) -> BagSummary:
-    client = StreamClient(service_url, road.stream_road(), api_key)
+    # A bag is replayed ahead of its answers (IN_FLIGHT frames): every one of them is wanted.
+    client = StreamClient(service_url, road.stream_road(), api_key, every_frame=True)
     summary = BagSummary()
     pending: deque = deque()
 

@@ -68,8 +68,11 @@ def is_track_error(error: dict) -> bool:
 class StreamClient:
     """One stream connection to the service at a time, for frames on one road."""
 
-    def __init__(self, service_url: str, road: dict, api_key: str | None = None):
-        self.url = stream_url(service_url)
+    def __init__(self, service_url: str, road: dict, api_key: str | None = None, every_frame: bool = False):
+        """every_frame: ask the service to predict every frame however late (an offline replay,
+        which sends ahead of the answers); a live sensor's node leaves it off, so that a frame the
+        service cannot answer in time is skipped (docs/API.md, "Streams first")."""
+        self.url = stream_url(service_url) + ("?every_frame=true" if every_frame else "")
         self.road = road
         self.headers = {"X-API-Key": api_key} if api_key else {}
         self.connects = 0  # connections opened

@@ -7,6 +7,11 @@
    with Retry-After at once for what it cannot take, rather than queue without bound.
 3. After the load stops, sends single requests and reports how soon latency is back to normal.
 
+Where a slow answer waited is printed too: how far the client fell behind its own schedule (it
+shares the server's cores), the server's own time per request (its latency histogram, from the
+request's arrival in the app to its answer), and the deepest accept queue of the server's listening
+sockets (connections the kernel holds that no process has taken yet), sampled every 0.25 s.
+
 Checks, each printed as held / BROKEN (exit code 1 if any broke): every request got exactly one
 answer (200 or 503, nothing lost, no transport error); every 200 answers its own request's tracks
 in order (track ids are unique per request, so an answer given twice or to the wrong request
@@ -19,7 +24,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import re
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -71,6 +78,8 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
     """Open-loop requests at `rate`/s for `seconds`; every answer checked against its request."""
     results: list[dict] = []
     rss: list[float] = []
+    lag: list[float] = []
+    accept_queue: list[int] = []
     in_flight = asyncio.Semaphore(MAX_IN_FLIGHT)
     bodies = [body_for(i, markings) for i in range(50)]  # pre-serialised; ids rewritten below
     limits = httpx.Limits(max_connections=MAX_IN_FLIGHT, max_keepalive_connections=MAX_IN_FLIGHT)
@@ -84,6 +93,7 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
             body = template.replace(f'"{prefix}'.encode(), f'"q{request_id}-'.encode())
             ids = [f"q{request_id}-" + t[len(prefix) :] for t in template_ids]
             started = time.monotonic()
+            lag.append(started - (start + request_id / rate))  # behind the open-loop schedule, s
             try:
                 r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
             except httpx.HTTPError as exc:
@@ -103,6 +113,7 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
         async def sample_rss() -> None:
             while True:
                 rss.append(server.rss_bytes() / 2**20)
+                accept_queue.append(await asyncio.to_thread(accept_queue_depth, server.port))
                 await asyncio.sleep(0.25)
 
         sampler = asyncio.create_task(sample_rss())
@@ -126,7 +137,48 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
         if "body" in entry:
             got = [p["track_id"] for p in json.loads(entry.pop("body"))["predictions"]]
             entry["matches"] = got == entry.pop("ids")
-    return {"results": results, "sent": n, "sending_s": sending_s, "rss_mb": rss, "wall_s": wall_s}
+    return {
+        "results": results,
+        "sent": n,
+        "sending_s": sending_s,
+        "rss_mb": rss,
+        "wall_s": wall_s,
+        "lag_s": lag,
+        "accept_queue": accept_queue,
+    }
+
+
+def accept_queue_depth(port: int) -> int:
+    """The longest accept queue (Recv-Q of a listening socket) on the port now: connections
+    completed by the kernel and not yet taken by the server process that owns the socket."""
+    try:
+        out = subprocess.run(["ss", "-ltnH", f"sport = :{port}"], capture_output=True, text=True, timeout=5).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return -1
+    depths = [int(line.split()[1]) for line in out.splitlines() if len(line.split()) > 1]
+    return max(depths, default=0)
+
+
+def server_predict_seconds(url: str) -> dict[float, int]:
+    """The server's cumulative POST /v1/predict latency histogram: {bucket's upper bound s: count}."""
+    text = httpx.get(url + "/metrics", timeout=10.0).text
+    counts = {}
+    for line in text.splitlines():
+        if line.startswith("trajpred_http_request_duration_seconds_bucket{") and 'route="/v1/predict"' in line:
+            bound = re.search(r'le="([^"]+)"', line)
+            if bound:
+                counts[float(bound.group(1))] = int(float(line.split()[-1]))
+    return counts
+
+
+def histogram_quantile(before: dict[float, int], after: dict[float, int], q: float) -> float:
+    """The upper bound (s) of the bucket holding the q-quantile of what was observed in between."""
+    bounds = sorted(after)
+    total = after[bounds[-1]] - before.get(bounds[-1], 0)
+    for bound in bounds:
+        if after[bound] - before.get(bound, 0) >= q * total:
+            return bound
+    return float("inf")
 
 
 async def recovery(url: str, markings: list[float], seconds: float) -> list[tuple[float, float]]:
@@ -167,7 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"capacity {capacity:.0f} req/s of {TRACKS_PER_REQUEST} tracks; offering {rate:.0f} req/s for {seconds} s"
         )
+        histogram_before = server_predict_seconds(url)
         run = asyncio.run(overload(server, markings, rate, seconds))
+        histogram_after = server_predict_seconds(url)
         after = asyncio.run(recovery(url, markings, 5.0))
         exit_code = server.stop()
 
@@ -205,6 +259,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"200: p50 {pct(ok_ms, 0.5):.1f} ms, p99 {pct(ok_ms, 0.99):.1f} ms ({len(ok) * TRACKS_PER_REQUEST} tracks)")
     print(f"503: p50 {pct(refused_ms, 0.5):.1f} ms, p99 {pct(refused_ms, 0.99):.1f} ms")
     print(f"server RSS during overload: max {max(run['rss_mb']):.0f} MB (start {run['rss_mb'][0]:.0f} MB)")
+    lag_ms = sorted(1000 * x for x in run["lag_s"])
+    print(f"the client behind its schedule when sending: p50 {pct(lag_ms, 0.5):.1f} ms, p99 {pct(lag_ms, 0.99):.1f} ms")
+    server_p50, server_p99 = (histogram_quantile(histogram_before, histogram_after, q) for q in (0.5, 0.99))
+    print(
+        f"the server's own time per request (arrival in the app to answer, all statuses): p50 at most "
+        f"{1000 * server_p50:.0f} ms, p99 at most {1000 * server_p99:.0f} ms (histogram buckets)"
+    )
+    print(f"deepest accept queue sampled: {max(run['accept_queue'], default=0)} connections")
     print(f"single-request latency: normal {normal_ms:.1f} ms; after the load, first back under 2x at {recovered_at} s")
     for r in [r for r in results if r["status"] == "transport"][:3]:
         print(f"transport error on request {r['id']}: {r['error']}")

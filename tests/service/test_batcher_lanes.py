@@ -109,6 +109,9 @@ def test_stream_work_is_not_held_by_other_processes_and_is_published(make_batche
     batcher = make_batcher(RecordingPredict(), workers=1, host_streams=host)
     got = asyncio.run(asyncio.wait_for(batcher.submit(scene([1.0, 2.0]), last_y, lane=Lane.STREAM), 5.0))
     assert got == [1.0, 2.0]
+    deadline = time.monotonic() + 5.0  # the worker publishes its batch's end just after answering
+    while host.published[-1] != 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert host.published[0] == 2 and host.published[-1] == 0  # queued or running, then none
 
 

@@ -172,7 +172,9 @@ def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_m
     from tests.service.raw_ws import NeverReadingClient
     from tests.service.test_stream_abuse import _answered_frames, _frame
 
-    s = Server(untrained_model_dir, tmp_path / "serve.log")
+    # Every frame predicted, none skipped: a skipped frame's answer is small, and the socket
+    # buffers fill with whole answers within seconds but with skips only after minutes.
+    s = Server(untrained_model_dir, tmp_path / "serve.log", "--stream-deadline-ms", "0")
     stop = threading.Event()
     try:
         s.wait_ready()
@@ -184,7 +186,7 @@ def test_sigterm_with_a_stream_client_that_never_reads_exits_cleanly(untrained_m
                     if stop.is_set():
                         return
                     ws.send_text(json.dumps(_frame(0.1 * k, 100)))
-                    time.sleep(0.03)  # paced: each frame predicted, not superseded by the next
+                    time.sleep(0.05)  # paced: each frame predicted, not superseded by the next
             except Exception:
                 pass  # the server closed the connection under it
 

@@ -133,3 +133,13 @@ def test_a_stream_beside_rest_clients_on_two_processes_loses_nothing(untrained_m
             CompactStreamAnswer.model_validate(a)
             assert len(a["predictions"]) == 100
     assert statuses and all(s == 200 or (s == 503 and retry) for s, retry in statuses), set(statuses)
+
+
+def test_with_every_frame_a_burst_is_predicted_frame_by_frame(make_client):
+    client = make_client(stream_deadline_ms=1e-6)  # not even the deadline skips them
+    with client.websocket_connect("/v1/stream?every_frame=true") as ws:
+        warm(ws, "abc")
+        for k in range(HISTORY_STEPS - 1, HISTORY_STEPS + 7):
+            ws.send_text(json.dumps(frame(k, "abc")))
+        answers = [ws.receive_json() for _ in range(8)]
+    assert all(len(StreamAnswer.model_validate(a).predictions) == 3 for a in answers)
