@@ -29,8 +29,8 @@ so REST is refused (503) while streams still get through. Across the host's serv
 holds its REST work back while another process has stream work: on two cores, a frame in one
 process would otherwise share them with the other process's REST batches (measured: 71 of 100
 frames late beside 16 REST clients, docs/PERFORMANCE.md). A stream frame may carry a `Deadline`:
-a worker that would finish its rows after it answers the whole frame with the deadline's error
-instead (a skipped frame), so a frame never waits behind a growing backlog.
+a frame still queued once it has passed is answered with the deadline's error instead (a skipped
+frame), so a frame never waits behind a growing backlog.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ class Deadline:
     """When a stream frame's answer is due, and what answers it if it cannot be.
 
     at_s: time.monotonic() s; missed: the error (app.errors.FrameSkipped) the frame's caller gets
-    once a worker finds that the frame's remaining rows would finish after at_s."""
+    once a worker finds the frame still queued after at_s."""
 
     at_s: float
     missed: Callable[[], ServiceError]
@@ -188,10 +188,6 @@ class Batcher:
         # Tracks/s one worker gets through (inference and rendering), a moving average over its
         # batches; None until the first batch is done, and until then no wait is estimated.
         self._worker_rate: float | None = None
-        # The same over stream batches only, for frames' deadlines: a frame's batches are full
-        # (max_batch_tracks) where REST's are often single tracks, whose per-track cost (a call's
-        # fixed overhead on one track) would make every large frame look late.
-        self._stream_rate: float | None = None
         self._busy_workers = 0  # workers between taking a batch and finishing it
 
     @property
@@ -404,21 +400,19 @@ class Batcher:
         return None
 
     def _skip_late_frames(self) -> None:
-        """Answers every queued stream frame that would finish after its deadline with the
-        deadline's error, and drops its queued rows (under the lock). "Would finish": now plus its
-        queued rows and those ahead of them at the rate measured on stream batches (before the first
-        one, a frame is late once its deadline has passed)."""
+        """Answers every queued stream frame whose deadline has passed with the deadline's error,
+        and drops its queued rows (under the lock).
+
+        Only a deadline that has passed, not one an estimate says will be: a frame skipped is a
+        frame whose batches never run, so an estimate too pessimistic once (the first, slower
+        inference calls; a burst) would skip every later frame and never be measured again. Here a
+        frame still waiting when its answer was due is dropped, which bounds what waits at one
+        frame's budget, and a frame that started in time is answered, late or not."""
         queue = self._queues[Lane.STREAM]
-        if not queue or not any(piece.job.deadline is not None for piece in queue):
+        if not queue:
             return
-        rate = self._stream_rate
-        per_track_s = 1.0 / (rate * self.workers) if rate else 0.0
-        now, ahead, late = time.monotonic(), 0, set()
-        for piece in queue:
-            ahead += len(piece.rows)
-            deadline = piece.job.deadline
-            if deadline is not None and now + ahead * per_track_s > deadline.at_s:
-                late.add(piece.job)
+        now = time.monotonic()
+        late = {p.job for p in queue if p.job.deadline is not None and now > p.job.deadline.at_s}
         if not late:
             return
         kept = [piece for piece in queue if piece.job not in late]
@@ -449,8 +443,6 @@ class Batcher:
         rate = tracks / max(time.monotonic() - started, 1e-6)
         with self._cond:
             self._worker_rate = _smoothed(self._worker_rate, rate)
-            if batch[0].job.lane == Lane.STREAM:
-                self._stream_rate = _smoothed(self._stream_rate, rate)
 
     def _process_groups(self, batch: list[_Piece], started: float) -> None:
         groups: dict[bytes | None, list[_Piece]] = {}
