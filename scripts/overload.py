@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.core.manifest import load_manifest  # noqa: E402
 from app.settings import Settings  # noqa: E402
 from benchmarks.load import history_tracks  # noqa: E402
+from benchmarks.raw_http import RawHttpError, RawHttpPool  # noqa: E402
 from benchmarks.server import ServerProcess, service_process  # noqa: E402
 
 TRACKS_PER_REQUEST = 64
@@ -59,18 +60,21 @@ async def measure_capacity(url: str, markings: list[float], seconds: float, clie
     """Requests/s that closed-loop clients get answered (200) in `seconds`."""
     done = 0
     deadline = time.monotonic() + seconds
-    async with httpx.AsyncClient(base_url=url, timeout=30.0) as client:
+    port = int(url.rsplit(":", 1)[1])
+    bodies = [body_for(10_000_000 + i, markings)[0] for i in range(clients)]  # built before the clock
+    pools = [RawHttpPool("127.0.0.1", port) for _ in range(clients)]  # one connection per client
 
-        async def loop(k: int) -> None:
-            nonlocal done
-            i = 0
-            while time.monotonic() < deadline:
-                body, _ = body_for(10_000_000 + k * 100_000 + i, markings)
-                r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
-                done += r.status_code == 200
-                i += 1
+    async def loop(k: int) -> None:
+        nonlocal done
+        while time.monotonic() < deadline:
+            status, _, _ = await pools[k].post("/v1/predict", bodies[k])
+            done += status == 200
 
+    try:
         await asyncio.gather(*(loop(k) for k in range(clients)))
+    finally:
+        for pool in pools:
+            await pool.close()
     return done / seconds
 
 
@@ -82,9 +86,10 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
     accept_queue: list[int] = []
     in_flight = asyncio.Semaphore(MAX_IN_FLIGHT)
     bodies = [body_for(i, markings) for i in range(50)]  # pre-serialised; ids rewritten below
-    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT, max_keepalive_connections=MAX_IN_FLIGHT)
-
-    async with httpx.AsyncClient(base_url=server.url, timeout=30.0, limits=limits) as client:
+    # Not httpx: the generator shares the server's cores, and httpx's CPU per request made it fall
+    # behind its schedule by tens of seconds on a 2-process server (benchmarks/raw_http.py).
+    client = RawHttpPool("127.0.0.1", server.port)
+    try:
 
         async def one(request_id: int) -> None:
             template, template_ids = bodies[request_id % len(bodies)]
@@ -95,19 +100,19 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
             started = time.monotonic()
             lag.append(started - (start + request_id / rate))  # behind the open-loop schedule, s
             try:
-                r = await client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
-            except httpx.HTTPError as exc:
+                status, headers, content = await client.post("/v1/predict", body)
+            except RawHttpError as exc:
                 results.append({"id": request_id, "status": "transport", "error": repr(exc)})
                 return
             finally:
                 in_flight.release()
-            entry = {"id": request_id, "status": r.status_code, "latency_s": time.monotonic() - started}
-            if r.status_code == 200:
+            entry = {"id": request_id, "status": status, "latency_s": time.monotonic() - started}
+            if status == 200:
                 # Checked after the run: parsing 200 kB answers here would slow this client, which
                 # shares the server's cores, and its delays would count as the server's latency.
-                entry["body"], entry["ids"] = r.content, ids
-            elif r.status_code == 503:
-                entry["retry_after"] = r.headers.get("retry-after")
+                entry["body"], entry["ids"] = content, ids
+            elif status == 503:
+                entry["retry_after"] = headers.get("retry-after")
             results.append(entry)
 
         async def sample_rss() -> None:
@@ -133,6 +138,8 @@ async def overload(server: ServerProcess, markings: list[float], rate: float, se
         await asyncio.wait_for(asyncio.gather(*tasks), timeout=60.0)
         wall_s = time.monotonic() - start
         sampler.cancel()
+    finally:
+        await client.close()
     for entry in results:
         if "body" in entry:
             got = [p["track_id"] for p in json.loads(entry.pop("body"))["predictions"]]
