@@ -67,6 +67,11 @@ predicted tracks."""
 RATE_SMOOTHING = 0.2
 """Weight of the newest batch in the moving average of a worker's tracks/s."""
 
+REST_WAIT_FACTOR = 2.0
+"""Admitted REST work still waiting for a worker after this many times max_queue_wait_s is refused
+(503): twice the bound at admission, so that work admitted just under it, whose wait the drain
+rate underestimated a little, is still answered."""
+
 HOLD_POLL_S = 0.002
 """How often a worker holding REST work back looks again at the other processes' stream work, s:
 about one single-track inference, so REST loses little of a gap between frames."""
@@ -109,7 +114,8 @@ class _Job:
     future: asyncio.Future
     remaining: int
     lane: Lane = Lane.REST
-    deadline: Deadline | None = None
+    deadline: Deadline | None = None  # applies until a worker takes its first piece (started)
+    started: bool = False
     # finish is a PieceRenderer and the job's pieces are contiguous row ranges (one road): each
     # piece is rendered by the worker that predicted it, into pieces {first row: bytes}.
     by_piece: bool = False
@@ -274,6 +280,8 @@ class Batcher:
             return self._run_inline(scene, finish)
         loop = asyncio.get_running_loop()
         future = loop.create_future()
+        if lane == Lane.REST and deadline is None and self.max_queue_wait_s is not None:
+            deadline = self._rest_deadline(time.monotonic() + REST_WAIT_FACTOR * self.max_queue_wait_s)
         job = _Job(scene=scene, finish=finish, loop=loop, future=future, remaining=n, lane=lane, deadline=deadline)
         job.by_piece = isinstance(finish, PieceRenderer) and len(groups) == 1
         now = time.monotonic()
@@ -295,6 +303,22 @@ class Batcher:
             # Waking all of them cost each single-track request a futile wake-up per idle worker.
             self._cond.notify()
         return await job.future
+
+    def _rest_deadline(self, at_s: float) -> Deadline:
+        """REST work waits at most REST_WAIT_FACTOR x max_queue_wait_s for a worker: admitted while
+        the queue was short, it can still be held back behind the host's stream frames, and is then
+        refused rather than answered seconds late (measured before this: REST p99 1.9 s beside 10
+        streams)."""
+        waited_ms = 1000 * REST_WAIT_FACTOR * (self.max_queue_wait_s or 0.0)
+
+        def missed() -> ServiceError:
+            return Overloaded(
+                f"service overloaded: this request waited {waited_ms:.0f} ms (twice max_queue_wait_ms) for "
+                "inference, behind stream frames, which are served first",
+                retry_after_s=self.retry_after_s,
+            )
+
+        return Deadline(at_s, missed)
 
     def may_run_inline(self, n: int) -> bool:
         """Whether a submission of n tracks is small enough to run on its caller's thread."""
@@ -356,7 +380,7 @@ class Batcher:
             while True:
                 if self._closed:
                     return None
-                self._skip_late_frames()
+                self._expire_late_work()
                 lane = self._lane_due()
                 if lane is None:  # nothing, or REST work held back for another process's frames
                     self._cond.wait(HOLD_POLL_S if self._queued else None)
@@ -371,6 +395,7 @@ class Batcher:
             batch, taken = [], 0
             while queue and taken < self.max_batch_tracks:
                 piece = queue[0]
+                piece.job.started = True  # its deadline no longer applies: what starts in time is answered
                 room = self.max_batch_tracks - taken
                 if len(piece.rows) > room:  # split: the rest stays first in line
                     batch.append(_Piece(piece.job, piece.rows[:room], piece.road_key, piece.markings, piece.enqueued))
@@ -399,33 +424,40 @@ class Batcher:
             return Lane.REST
         return None
 
-    def _skip_late_frames(self) -> None:
-        """Answers every queued stream frame whose deadline has passed with the deadline's error,
-        and drops its queued rows (under the lock).
+    def _expire_late_work(self) -> None:
+        """Answers every queued job not yet started whose deadline has passed with the deadline's
+        error, and drops its queued rows (under the lock): a stream frame is skipped, REST work held
+        back behind the stream frames for longer than max_queue_wait_s is refused (503). A job
+        whose first piece a worker took is not: a large request's later pieces wait for its
+        earlier ones, by design.
 
         Only a deadline that has passed, not one an estimate says will be: a frame skipped is a
         frame whose batches never run, so an estimate too pessimistic once (the first, slower
         inference calls; a burst) would skip every later frame and never be measured again. Here a
         frame still waiting when its answer was due is dropped, which bounds what waits at one
         frame's budget, and a frame that started in time is answered, late or not."""
-        queue = self._queues[Lane.STREAM]
-        if not queue:
-            return
         now = time.monotonic()
-        late = {p.job for p in queue if p.job.deadline is not None and now > p.job.deadline.at_s}
-        if not late:
-            return
-        kept = [piece for piece in queue if piece.job not in late]
-        dropped = sum(len(piece.rows) for piece in queue) - sum(len(piece.rows) for piece in kept)
-        queue.clear()
-        queue.extend(kept)
-        self._lane_queued[Lane.STREAM] -= dropped
-        self._queued -= dropped
-        self.metrics.queue_tracks.set(self._queued)
-        self._publish_stream_tracks()
-        for job in late:
-            assert job.deadline is not None
-            self._fail(job, job.deadline.missed())
+        # REST's deadline is for waiting behind frames: with no stream work on the host, REST
+        # waits as it did before lanes (bounded at admission by max_queue_wait_ms only).
+        streams_busy = bool(self._lane_queued[Lane.STREAM] or self._stream_running or self._held())
+        for lane in Lane if streams_busy else (Lane.STREAM,):
+            queue = self._queues[lane]
+            late = {
+                p.job for p in queue if not p.job.started and p.job.deadline is not None and now > p.job.deadline.at_s
+            }
+            if not late:
+                continue
+            kept = [piece for piece in queue if piece.job not in late]
+            dropped = sum(len(piece.rows) for piece in queue) - sum(len(piece.rows) for piece in kept)
+            queue.clear()
+            queue.extend(kept)
+            self._lane_queued[lane] -= dropped
+            self._queued -= dropped
+            self.metrics.queue_tracks.set(self._queued)
+            self._publish_stream_tracks()
+            for job in late:
+                assert job.deadline is not None
+                self._fail(job, job.deadline.missed())
 
     def _process(self, batch: list[_Piece]) -> None:
         started = time.monotonic()

@@ -173,3 +173,36 @@ def test_closing_refuses_what_either_lane_still_holds(make_batcher, lane):
 
     held, (queued,) = asyncio.run(main())
     assert held == [0.0] and isinstance(queued, ShuttingDown)
+
+
+def test_rest_held_behind_frames_for_twice_the_wait_bound_is_refused(make_batcher):
+    from app.errors import Overloaded
+
+    host = FakeHost()
+    host.elsewhere = 200  # another process predicts frames throughout
+    batcher = make_batcher(RecordingPredict(), workers=1, max_queue_wait_s=0.05, host_streams=host)
+
+    async def main():
+        return await asyncio.gather(asyncio.wait_for(batcher.submit(scene([5.0]), last_y), 5.0), return_exceptions=True)
+
+    started = time.monotonic()
+    (refused,) = asyncio.run(main())
+    assert isinstance(refused, Overloaded) and refused.retry_after_s == 1
+    assert "served first" in refused.message and time.monotonic() - started < 2.0
+
+
+def test_a_started_request_is_finished_however_long_its_later_pieces_wait(make_batcher):
+    from tests.service.test_batcher import SlowPredict
+
+    host = FakeHost()
+    predict = SlowPredict(0.05, threading.Event())
+    predict.gate.set()
+    batcher = make_batcher(predict, workers=1, max_batch_tracks=1, max_queue_wait_s=0.01, host_streams=host)
+
+    async def main():
+        rest = asyncio.ensure_future(batcher.submit(scene([1.0, 2.0, 3.0, 4.0]), last_y))  # 4 x 50 ms
+        await asyncio.sleep(0.02)
+        frame = await batcher.submit(scene([9.0]), last_y, lane=Lane.STREAM)  # streams busy meanwhile
+        return frame, await rest
+
+    assert asyncio.run(main()) == ([9.0], [1.0, 2.0, 3.0, 4.0])
