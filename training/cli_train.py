@@ -82,6 +82,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "validation vehicles are not held out",
     )
     parser.add_argument("--lr", type=float, default=None, help="Adadelta's starting learning rate (default 1.0)")
+    parser.add_argument(
+        "--lone-share",
+        type=float,
+        default=None,
+        help="with --surroundings, the share of training windows seen as a lone track: every neighbour "
+        "hidden, scene_observed 0 (default 0.25)",
+    )
     parser.add_argument("--no-evaluate", action="store_true", help="skip the evaluation report")
 
 
@@ -111,6 +118,11 @@ def run(args: argparse.Namespace) -> int:
         overrides["init_from"] = str(args.init_from)
     if args.lr is not None:
         overrides["lr"] = args.lr
+    if args.lone_share is not None:
+        if not 0.0 <= args.lone_share <= 1.0:
+            parser_error = f"--lone-share must lie in [0, 1], got {args.lone_share}"
+            raise SystemExit(f"trajpred train: {parser_error}")
+        overrides["neighbour_scene_hide_p"] = args.lone_share
     if args.minutes_per_network is not None:
         overrides["max_minutes_per_network"] = args.minutes_per_network
     train_and_export(
