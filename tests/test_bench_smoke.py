@@ -64,7 +64,7 @@ def test_quick_bench_has_every_row_for_both_servers(client, untrained_model_dir,
         assert all(re.match(r"^[\d,]+(\.\d+)?$", c) for c in cells[:2]), cells
 
     judged = table_rows(report, "## Goals")
-    assert len(judged) == 9 + len(THROUGHPUT_KEYS)  # the absolute goals, then 3x the baseline per scenario
+    assert len(judged) == ABSOLUTE_GOALS + len(THROUGHPUT_KEYS)  # the absolute goals, then 3x the baseline per scenario
     assert all(verdict in ("met", "**missed**", "not measured") for _, verdict in judged), judged
 
 
@@ -106,12 +106,23 @@ def test_a_goal_of_several_parts_is_met_when_all_are_and_not_measured_when_one_i
         Goal("p99", "<", 20, "ms")
 
 
+ABSOLUTE_GOALS = 12
+"""Goals a 2-core host must reach on its own (benchmarks/cli.py `goals`), before the baseline ones."""
+
+
 def made_up_service(scale: float) -> ServerRun:
     """A service run whose measures are its goals' thresholds, throughputs times scale and
     latencies and memory divided by it: at scale 1 every absolute goal is just met."""
     run = ServerRun("service", processes=2)
     single_p50 = targets.SINGLE_P50.threshold / scale
-    stream = {"p99_ms": targets.STREAM_P99.threshold / scale, "late": 0, "dropped": 0, "frames": 100}
+    stream = {"p99_ms": targets.STREAM_P99.threshold / scale, "late": 0, "dropped": 0, "skipped": 0, "frames": 100}
+    many = {**stream, "p99_ms": targets.MANY_STREAMS_P99.threshold / scale}
+    c32 = targets.CONCURRENT_THROUGHPUT.threshold * scale
+    beside_rest = {
+        "stream_p99_ms": targets.STREAM_BESIDE_REST_P99.threshold / scale,
+        **{f"stream_{k}": stream[k] for k in ("late", "dropped", "skipped", "frames")},
+        "rest_requests_per_s": targets.REST_SHARE.threshold * c32 * scale,  # its share of c32 times scale
+    }
     run.results = {
         "single": {
             "p50_ms": single_p50,
@@ -120,12 +131,14 @@ def made_up_service(scale: float) -> ServerRun:
         },
         "single_world": {"p50_ms": single_p50 * targets.WORLD_P50.threshold / scale},
         "c32": {
-            "requests_per_s": targets.CONCURRENT_THROUGHPUT.threshold * scale,
+            "requests_per_s": c32,
             "p99_ms": targets.CONCURRENT_P99.threshold / scale,
         },
         "batch64": {"tracks_per_s": targets.BATCHED_THROUGHPUT.threshold * scale, "p99_ms": 100.0 / scale},
         "ws200": {**stream, "on_time_tracks_per_s": 2000.0 * scale},
-        "ws10x20": {**stream, "on_time_tracks_per_s": 2000.0 * scale},
+        "ws200_compact": dict(stream),
+        "ws10x20": {**many, "on_time_tracks_per_s": 2000.0 * scale},
+        "mixed200": beside_rest,
     }
     run.peak_pss_bytes = run.peak_rss_bytes = round(targets.MEMORY.threshold * 1e6 / scale)
     return run
@@ -144,27 +157,37 @@ def slower_baseline(service: ServerRun, margin: float) -> ServerRun:
 def test_every_absolute_goal_is_met_at_its_threshold_and_missed_beyond_it(scale, met):
     service = made_up_service(scale)
     judged = goals(service, slower_baseline(service, 4.0))
-    assert len(judged) == 9 + len(THROUGHPUT_KEYS)
-    for label, verdict, _ in judged[:9]:
+    assert len(judged) == ABSOLUTE_GOALS + len(THROUGHPUT_KEYS)
+    for label, verdict, _ in judged[:ABSOLUTE_GOALS]:
         assert verdict is met, label
     labels = [label for label, _, _ in judged]
     assert labels[0] == "single track: p50 ≤ 1.0 ms"
     assert labels[3] == f"{SCENARIO_TITLES['c32']}: throughput ≥ 2,500 req/s"
-    assert labels[8] == "whole service (all 2 processes): peak PSS ≤ 250 MB"
+    assert labels[ABSOLUTE_GOALS - 1] == "whole service (all 2 processes): peak PSS ≤ 250 MB"
 
 
 def test_a_late_frame_misses_the_stream_goal():
     service = made_up_service(1.0)
     service.results["ws200"]["late"] = 1
     verdicts = {label: met for label, met, _ in goals(service, slower_baseline(service, 4.0))}
-    assert verdicts[f"{SCENARIO_TITLES['ws200']}: frame-to-answer p99 ≤ 50 ms, frames late or dropped = 0"] is False
-    assert verdicts[f"{SCENARIO_TITLES['ws10x20']}: frame-to-answer p99 ≤ 50 ms, frames late or dropped = 0"] is True
+    lost = "frames late, dropped or skipped = 0"
+    assert verdicts[f"{SCENARIO_TITLES['ws200']}: frame-to-answer p99 ≤ 50 ms, {lost}"] is False
+    assert verdicts[f"{SCENARIO_TITLES['ws10x20']}: frame-to-answer p99 ≤ 40 ms, {lost}"] is True
+
+
+def test_a_skipped_frame_misses_the_stream_goal_beside_rest():
+    service = made_up_service(1.0)
+    service.results["mixed200"]["stream_skipped"] = 1
+    verdicts = {label: met for label, met, _ in goals(service, slower_baseline(service, 4.0))}
+    lost = "frames late, dropped or skipped = 0"
+    assert verdicts[f"{SCENARIO_TITLES['mixed200']}: frame-to-answer p99 ≤ 100 ms, {lost}"] is False
+    assert verdicts[f"{SCENARIO_TITLES['mixed200']}: REST throughput ≥ 0.6× the 32-client throughput alone"] is True
 
 
 @pytest.mark.parametrize("margin, met", [(4.0, True), (2.0, False)])
 def test_the_baseline_goals_ask_three_times_its_throughput(margin, met):
     service = made_up_service(1.0)
-    for label, verdict, _ in goals(service, slower_baseline(service, margin))[9:]:
+    for label, verdict, _ in goals(service, slower_baseline(service, margin))[ABSOLUTE_GOALS:]:
         assert label.endswith("throughput ≥ 3× the baseline's at an equal or lower p99"), label
         assert verdict is met, label
 
@@ -173,7 +196,7 @@ def test_a_higher_p99_than_the_baseline_misses_its_goal_whatever_the_throughput(
     service = made_up_service(1.0)
     baseline = slower_baseline(service, 10.0)
     service.results["c32"]["p99_ms"] = baseline.results["c32"]["p99_ms"] + 1.0
-    verdicts = {label: met for label, met, _ in goals(service, baseline)[9:]}
+    verdicts = {label: met for label, met, _ in goals(service, baseline)[ABSOLUTE_GOALS:]}
     assert verdicts[f"{SCENARIO_TITLES['c32']}: throughput ≥ 3× the baseline's at an equal or lower p99"] is False
 
 
