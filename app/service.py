@@ -456,7 +456,8 @@ async def stream(websocket: WebSocket, settings: SettingsDep, runtime: RuntimeDe
         return
     session = StreamSession(
         state,
-        partial(runtime.batcher.submit, lane=Lane.STREAM),
+        # A replay is not a sensor: its frames wait with REST work, behind the live streams.
+        partial(runtime.batcher.submit, lane=Lane.REST if every_frame else Lane.STREAM),
         settings.max_ws_message_bytes,
         deadline_s=settings.stream_deadline_ms / 1000.0
         if settings.stream_deadline_ms > 0 and not every_frame
