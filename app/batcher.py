@@ -36,19 +36,19 @@ frame), so a frame never waits behind a growing backlog.
 from __future__ import annotations
 
 import asyncio
-import enum
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
 from app.core import contract
 from app.errors import Overloaded, ServiceError, ShuttingDown
+from app.lanes import Deadline, HostStreams, Lane
 from app.metrics import Metrics
 from app.predictor import Predictions
 from app.render import PieceRenderer
@@ -75,33 +75,6 @@ rate underestimated a little, is still answered."""
 HOLD_POLL_S = 0.002
 """How often a worker holding REST work back looks again at the other processes' stream work, s:
 about one single-track inference, so REST loses little of a gap between frames."""
-
-
-class Lane(enum.IntEnum):
-    """Where a submission waits; a lower value is served first."""
-
-    STREAM = 0  # WS /v1/stream frames
-    REST = 1  # POST /v1/predict
-
-
-class HostStreams(Protocol):
-    """Stream work on the whole host (app.processes.ProcessGroup): each process publishes its own
-    tracks of stream frames queued or being predicted, and reads the other processes' sum."""
-
-    def set_stream_tracks(self, tracks: int) -> None: ...
-
-    def stream_tracks_elsewhere(self) -> int: ...
-
-
-@dataclass(frozen=True)
-class Deadline:
-    """When a stream frame's answer is due, and what answers it if it cannot be.
-
-    at_s: time.monotonic() s; missed: the error (app.errors.FrameSkipped) the frame's caller gets
-    once a worker finds the frame still queued after at_s."""
-
-    at_s: float
-    missed: Callable[[], ServiceError]
 
 
 @dataclass(eq=False)

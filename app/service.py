@@ -29,7 +29,7 @@ from starlette.types import Scope
 
 from app import render, security, world
 from app.admission import AdmissionMiddleware, RequestsInFlight
-from app.batcher import Batcher, Lane
+from app.batcher import Batcher
 from app.core.contract import (
     HISTORY_STEPS,
     MIN_HISTORY_STEPS,
@@ -39,6 +39,7 @@ from app.core.contract import (
 )
 from app.core.manifest import Manifest
 from app.errors import InvalidInput, ModelNotReady, PayloadTooLarge, ServiceError, handle_service_error
+from app.lanes import Lane
 from app.metrics import Metrics, MetricsMiddleware
 from app.predictor import Predictions, Predictor
 from app.processes import ProcessGroup

@@ -44,10 +44,10 @@ from functools import partial
 import numpy as np
 from pydantic_core import to_json
 
-from app.batcher import Deadline
 from app.core import road
 from app.core.contract import DT_S, HISTORY_STEPS
 from app.errors import FrameSkipped, InvalidInput, OutOfOrder, PayloadTooLarge, ServiceError, TooManyTracks
+from app.lanes import Deadline
 from app.render import StreamAnswerRenderer
 from app.scene import Scene
 from app.schemas import StreamFrame

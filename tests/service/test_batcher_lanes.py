@@ -8,8 +8,9 @@ import time
 
 import pytest
 
-from app.batcher import Batcher, Deadline, Lane
+from app.batcher import Batcher
 from app.errors import FrameSkipped
+from app.lanes import Deadline, Lane
 from tests.service.test_batcher import RecordingPredict, last_y, scene, submit_held
 
 
