@@ -77,3 +77,10 @@ def test_train_refuses_to_overwrite_before_reading_any_data(tmp_path, capsys):
     assert code != 0
     assert "exists; pass --force" in capsys.readouterr().err
     assert (existing / "manifest.json").read_text() == "{}"
+
+
+def test_a_lone_share_outside_zero_to_one_is_refused_before_reading_any_data(tmp_path, capsys):
+    out = tmp_path / "m" / "1"
+    code = main(["train", "--data", str(tmp_path / "absent.txt"), "--out", str(out), "--lone-share", "2"])
+    assert code != 0 and "--lone-share must lie in [0, 1], got 2.0" in capsys.readouterr().err
+    assert not out.exists()
