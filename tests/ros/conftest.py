@@ -7,10 +7,16 @@ import pytest
 
 @pytest.fixture(scope="session")
 def ros_service(untrained_model_dir, tmp_path_factory):
-    """A real `trajpred serve` on the untrained model (I-80's road, 50-frame warm-up), one process."""
+    """A real `trajpred serve` on the untrained model (I-80's road, 50-frame warm-up), one process.
+
+    Its stream deadline is 2 s rather than 100 ms: these tests check that every message is
+    predicted and converted, and on a loaded CI machine a frame of the graph's could miss 100 ms
+    and be answered frame_skipped (what a live node should get from a busy service: its message
+    then goes out without paths, tests/ros/test_ros_convert.py), which is not what they test."""
     from tests.service.real_server import serving
 
-    with serving(untrained_model_dir, tmp_path_factory.mktemp("ros_service") / "serve.log", processes=1) as server:
+    log = tmp_path_factory.mktemp("ros_service") / "serve.log"
+    with serving(untrained_model_dir, log, "--stream-deadline-ms", "2000", processes=1) as server:
         yield server
 
 

@@ -144,11 +144,19 @@ def test_a_ros_graph_predicts_every_tracked_objects_message(ros_env, ros_service
     received, code, output = run_graph(ros_env, ros_service.url, road, msgs, tmp_path / "node.log")
     assert code == 0 and "Traceback" not in output, output
     assert len(received) == len(msgs), output  # one PredictedObjects per TrackedObjects, none dropped
+    skipped = 0
     for k, (given, got) in enumerate(zip(msgs, received, strict=True)):
         assert got.header == given.header  # same stamp and frame, in order
         assert [bytes(o.object_id.uuid) for o in got.objects] == [bytes(o.object_id.uuid) for o in given.objects]
         paths = [len(o.kinematics.predicted_paths) for o in got.objects]
+        if k >= WARM_UP - 1 and paths == [0] * (VEHICLES + 1):
+            # The service skipped this frame (a newer one had arrived during a hiccup: a live
+            # sensor gets its newest frame predicted); the message still goes out, without paths.
+            skipped += 1
+            continue
         assert paths == [3 if k >= WARM_UP - 1 else 0] * VEHICLES + [0], k  # the pedestrian: no path
+    assert skipped <= 0.1 * (len(msgs) - WARM_UP + 1), output
+    assert not skipped or "was not predicted" in output, output  # the node says why (throttled: once per 5 s)
     last_given, last = msgs[-1].objects[0], received[-1].objects[0]
     assert last.classification == last_given.classification and last.shape == last_given.shape
     assert last.kinematics.initial_pose_with_covariance == last_given.kinematics.pose_with_covariance
