@@ -159,7 +159,6 @@ class Batcher:
         self._cond = threading.Condition()  # guards everything below and every job's counters
         self._queues: tuple[deque[_Piece], ...] = tuple(deque() for _ in Lane)  # by Lane
         self._lane_queued = [0 for _ in Lane]  # tracks waiting in each lane
-        self._queued = 0  # tracks in both lanes, not yet taken by a worker
         self._stream_running = 0  # stream tracks in batches being predicted
         self._published_stream_tracks = 0  # what host_streams was last told
         self._closed = False
@@ -173,6 +172,11 @@ class Batcher:
     def queued_tracks(self) -> int:
         """Tracks waiting for a worker."""
         return self._queued
+
+    @property
+    def _queued(self) -> int:
+        """Tracks in both lanes, not yet taken by a worker."""
+        return sum(self._lane_queued)
 
     def expected_wait_s(self, lane: Lane = Lane.REST) -> float:
         """How long a new submission in `lane` would wait for the tracks ahead of it, s (0 before any
@@ -218,9 +222,7 @@ class Batcher:
             for lane in Lane:
                 self._queues[lane].clear()
                 self._lane_queued[lane] = 0
-            self._queued = 0
-            self.metrics.queue_tracks.set(0)
-            self._publish_stream_tracks()
+            self._queues_changed()
             self._cond.notify_all()
         for piece in pending:
             self._fail(piece.job, ShuttingDown("service is shutting down", retry_after_s=self.retry_after_s))
@@ -269,9 +271,7 @@ class Batcher:
                 raise Overloaded(reason, retry_after_s=self.retry_after_s)
             self._queues[lane].extend(pieces)
             self._lane_queued[lane] += n
-            self._queued += n
-            self.metrics.queue_tracks.set(self._queued)  # under the lock, or updates could cross
-            self._publish_stream_tracks()
+            self._queues_changed()
             # One worker is enough: it wakes another itself if it leaves work in the queue (_take).
             # Waking all of them cost each single-track request a futile wake-up per idle worker.
             self._cond.notify()
@@ -286,8 +286,8 @@ class Batcher:
 
         def missed() -> ServiceError:
             return Overloaded(
-                f"service overloaded: this request waited {waited_ms:.0f} ms (twice max_queue_wait_ms) for "
-                "inference, behind stream frames, which are served first",
+                f"service overloaded: this request waited {waited_ms:.0f} ms ({REST_WAIT_FACTOR:g} x "
+                "max_queue_wait_ms) for inference, behind stream frames, which are served first",
                 retry_after_s=self.retry_after_s,
             )
 
@@ -306,6 +306,12 @@ class Batcher:
     def _held(self) -> bool:
         """Whether REST work waits for another process's stream frames (called under the lock)."""
         return self._host_streams is not None and self._host_streams.stream_tracks_elsewhere() > 0
+
+    def _queues_changed(self) -> None:
+        """Publishes what waits (under the lock, or updates could cross): the queue gauge, and the
+        stream tracks queued or running to the host."""
+        self.metrics.queue_tracks.set(self._queued)
+        self._publish_stream_tracks()
 
     def _publish_stream_tracks(self) -> None:
         """Tells the host this process's stream tracks queued or running (under the lock)."""
@@ -378,12 +384,10 @@ class Batcher:
                 batch.append(queue.popleft())
                 taken += len(piece.rows)
             self._lane_queued[lane] -= taken
-            self._queued -= taken
             if lane == Lane.STREAM:
                 self._stream_running += taken
             self._busy_workers += 1
-            self.metrics.queue_tracks.set(self._queued)
-            self._publish_stream_tracks()
+            self._queues_changed()
             if self._queued:
                 self._cond.notify()  # let an idle worker take the rest in parallel
         return batch
@@ -425,9 +429,7 @@ class Batcher:
             queue.clear()
             queue.extend(kept)
             self._lane_queued[lane] -= dropped
-            self._queued -= dropped
-            self.metrics.queue_tracks.set(self._queued)
-            self._publish_stream_tracks()
+            self._queues_changed()
             for job in late:
                 assert job.deadline is not None
                 self._fail(job, job.deadline.missed())
@@ -475,28 +477,32 @@ class Batcher:
                 rows, span = p.rows, slice(offset, offset + len(p.rows))
                 offset += len(rows)
                 job = p.job
-                job.probabilities[rows] = predictions.probabilities[span]
-                job.mode_x[rows] = predictions.mode_x[span]
-                job.mode_y[rows] = predictions.mode_y[span]
-                job.time_s = predictions.time_s
-                if predictions.sigma_x is not None and predictions.sigma_y is not None:
-                    # Under the lock: two workers may finish pieces of one split job at once, and
-                    # each must write into the same arrays (made once, by whichever comes first).
-                    with self._cond:
-                        if job.sigma_x is None or job.sigma_y is None:
-                            job.sigma_x, job.sigma_y = (
-                                np.full_like(job.mode_x, np.nan),
-                                np.full_like(job.mode_y, np.nan),
-                            )
-                    job.sigma_x[rows] = predictions.sigma_x[span]
-                    job.sigma_y[rows] = predictions.sigma_y[span]
-                if job.by_piece and not self._render_piece(job, rows, _rows_of(predictions, span)):
-                    continue  # the job failed
+                if job.by_piece:  # rendered now; the job's arrays are never needed
+                    if not self._render_piece(job, rows, _rows_of(predictions, span)):
+                        continue  # the job failed
+                else:
+                    self._gather(job, rows, predictions, span)
                 with self._cond:
                     job.remaining -= len(rows)
                     done = job.remaining == 0 and not job.failed
                 if done:
                     self._complete(job)
+
+    def _gather(self, job: _Job, rows: np.ndarray, predictions: Predictions, span: slice) -> None:
+        """Writes a batch's rows `span` into the job's arrays at `rows`, for finish to read once
+        every row is in."""
+        job.probabilities[rows] = predictions.probabilities[span]
+        job.mode_x[rows] = predictions.mode_x[span]
+        job.mode_y[rows] = predictions.mode_y[span]
+        job.time_s = predictions.time_s
+        if predictions.sigma_x is not None and predictions.sigma_y is not None:
+            # Under the lock: two workers may finish pieces of one split job at once, and each
+            # must write into the same arrays (made once, by whichever comes first).
+            with self._cond:
+                if job.sigma_x is None or job.sigma_y is None:
+                    job.sigma_x, job.sigma_y = (np.full_like(job.mode_x, np.nan), np.full_like(job.mode_y, np.nan))
+            job.sigma_x[rows] = predictions.sigma_x[span]
+            job.sigma_y[rows] = predictions.sigma_y[span]
 
     def _with_neighbours(self, pieces: list[_Piece]) -> tuple[list[_Piece], np.ndarray | None]:
         """(the pieces still to predict, the rows of their jobs' surroundings stacked in piece order,

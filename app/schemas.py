@@ -479,7 +479,7 @@ class ErrorInfo(BaseModel):
     reason: Literal["deadline", "superseded"] | None = Field(
         default=None,
         description=(
-            "With frame_skipped: deadline (its inference could not finish within stream_deadline_ms of its "
+            "With frame_skipped: deadline (its inference had not started within stream_deadline_ms of its "
             "arrival), or superseded (a newer frame of the stream had already arrived)."
         ),
     )

@@ -534,7 +534,7 @@ previous frame, bad lane markings, over `max_ws_message_bytes`) is answered with
 `ErrorResponse` instead, and the connection stays open. A track refused alone (off the road, more
 than `max_tracks_per_stream`) gets an `ErrorResponse` naming its `track_id` before the frame's
 answer. Tracks unseen for `stream_track_timeout_s` of frame time are dropped.
-Streams are served ahead of REST. A frame whose inference cannot finish within `stream_deadline_ms`
+Streams are served ahead of REST. A frame whose inference has not started within `stream_deadline_ms`
 of its arrival, or behind which a newer frame of the connection is already waiting, is taken into
 the histories and answered with an `ErrorResponse` of code `frame_skipped` (its `t` and `reason`)
 instead of predictions (`/v1/stream?every_frame=true`: never, for a client replaying a recording ahead of

@@ -160,7 +160,7 @@ class Settings(BaseSettings):
         default=100.0,
         ge=0.0,
         description=(
-            "A stream frame whose inference cannot finish within this long after its arrival is answered "
+            "A stream frame whose inference has not started this long after its arrival is answered "
             "frame_skipped (reason deadline) instead, ms; 0: no deadline."
         ),
     )

@@ -27,7 +27,7 @@ are not in its scene: a vehicle missed by the sensor is a missing neighbour.
 A frame is worth something only until the sensor's next one. Every frame is taken into the tracks'
 histories, but only one that can still be answered in time is predicted: a frame behind which a
 newer one of the same connection is already waiting is answered `frame_skipped` (reason
-`superseded`) without inference, and one whose inference cannot finish within `deadline_s` of its
+`superseded`) without inference, and one whose inference has not started within `deadline_s` of its
 arrival is answered `frame_skipped` (reason `deadline`) by the batcher (app/batcher.py). So a
 client that sends faster than it is served gets its newest frames predicted, never a backlog.
 """
@@ -378,7 +378,7 @@ class StreamSession:
 
         def missed() -> ServiceError:
             return FrameSkipped(
-                f"t: frame {t} s was not predicted: its inference could not finish within {1000 * budget_s:.0f} ms "
+                f"t: frame {t} s was not predicted: its inference had not started within {1000 * budget_s:.0f} ms "
                 "of its arrival (stream_deadline_ms; the service is busy); its positions are in the tracks' histories",
                 t=t,
                 reason="deadline",

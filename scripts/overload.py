@@ -56,11 +56,10 @@ def body_for(request_id: int, markings: list[float]) -> tuple[bytes, list[str]]:
     return json.dumps({"tracks": tracks}).encode(), ids
 
 
-async def measure_capacity(url: str, markings: list[float], seconds: float, clients: int = 8) -> float:
+async def measure_capacity(port: int, markings: list[float], seconds: float, clients: int = 8) -> float:
     """Requests/s that closed-loop clients get answered (200) in `seconds`."""
     done = 0
     deadline = time.monotonic() + seconds
-    port = int(url.rsplit(":", 1)[1])
     bodies = [body_for(10_000_000 + i, markings)[0] for i in range(clients)]  # built before the clock
     pools = [RawHttpPool("127.0.0.1", port) for _ in range(clients)]  # one connection per client
 
@@ -221,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         url = server.url
         base = asyncio.run(recovery(url, markings, 2.0))
         normal_ms = statistics.median(ms for _, ms in base)
-        capacity = asyncio.run(measure_capacity(url, markings, 5.0))
+        capacity = asyncio.run(measure_capacity(server.port, markings, 5.0))
         rate = args.factor * capacity
         print(
             f"capacity {capacity:.0f} req/s of {TRACKS_PER_REQUEST} tracks; offering {rate:.0f} req/s for {seconds} s"

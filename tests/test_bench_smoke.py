@@ -166,22 +166,27 @@ def test_every_absolute_goal_is_met_at_its_threshold_and_missed_beyond_it(scale,
     assert labels[ABSOLUTE_GOALS - 1] == "whole service (all 2 processes): peak PSS ≤ 250 MB"
 
 
-def test_a_late_frame_misses_the_stream_goal():
-    service = made_up_service(1.0)
-    service.results["ws200"]["late"] = 1
-    verdicts = {label: met for label, met, _ in goals(service, slower_baseline(service, 4.0))}
-    lost = "frames late, dropped or skipped = 0"
-    assert verdicts[f"{SCENARIO_TITLES['ws200']}: frame-to-answer p99 ≤ 50 ms, {lost}"] is False
-    assert verdicts[f"{SCENARIO_TITLES['ws10x20']}: frame-to-answer p99 ≤ 40 ms, {lost}"] is True
+LOST = "frames late, dropped or skipped = 0"
 
 
-def test_a_skipped_frame_misses_the_stream_goal_beside_rest():
+@pytest.mark.parametrize(
+    "scenario, key, missed, kept",
+    [
+        ("ws200", "late", f"frame-to-answer p99 ≤ 50 ms, {LOST}", ("ws10x20", f"frame-to-answer p99 ≤ 40 ms, {LOST}")),
+        (
+            "mixed200",
+            "stream_skipped",
+            f"frame-to-answer p99 ≤ 100 ms, {LOST}",
+            ("mixed200", "REST throughput ≥ 0.6× the 32-client throughput alone"),
+        ),
+    ],
+)
+def test_one_frame_lost_misses_its_stream_goal_and_no_other(scenario, key, missed, kept):
     service = made_up_service(1.0)
-    service.results["mixed200"]["stream_skipped"] = 1
+    service.results[scenario][key] = 1
     verdicts = {label: met for label, met, _ in goals(service, slower_baseline(service, 4.0))}
-    lost = "frames late, dropped or skipped = 0"
-    assert verdicts[f"{SCENARIO_TITLES['mixed200']}: frame-to-answer p99 ≤ 100 ms, {lost}"] is False
-    assert verdicts[f"{SCENARIO_TITLES['mixed200']}: REST throughput ≥ 0.6× the 32-client throughput alone"] is True
+    assert verdicts[f"{SCENARIO_TITLES[scenario]}: {missed}"] is False
+    assert verdicts[f"{SCENARIO_TITLES[kept[0]]}: {kept[1]}"] is True
 
 
 @pytest.mark.parametrize("margin, met", [(4.0, True), (2.0, False)])
