@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("training.data.cli_compare", "driving statistics of recordings, and of two sets side by side"),
     "train": ("training.cli_train", "train both LSTMs, export them to ONNX, evaluate"),
     "spread": ("training.cli_spread", "copy a model, adding per-step spreads (how sure), fitted on its own data"),
+    "compose": ("training.cli_compose", "one model from scene networks and lone networks (for tracks seen alone)"),
     "evaluate": ("training.cli_evaluate", "evaluate a model and the baselines on held-out vehicles"),
     "bench": ("benchmarks.cli", "benchmark the service against a naive baseline on 2 cores"),
     "replay": ("replay.cli", "replay a recording through a running service and watch it live in a browser"),

@@ -18,7 +18,7 @@ import numpy as np
 import onnxruntime as ort
 
 from app.core import contract, features, kinematics, road, surroundings
-from app.core.manifest import ManifestError, load_manifest
+from app.core.manifest import ManifestError, load_manifest, lone_networks_mismatches
 from app.scene import Scene
 
 
@@ -41,6 +41,30 @@ class Predictions:
     def best(self) -> np.ndarray:
         """(N,) index of the most probable intention, whose mode is the answer."""
         return self.probabilities.argmax(axis=1)
+
+
+def interleave(parts: list[tuple[np.ndarray, Predictions]], n: int) -> Predictions:
+    """One Predictions of n tracks from parts that predicted disjoint rows of them: (rows (K,) int,
+    their K predictions) each, the rows together covering 0 .. n-1. The parts must agree on
+    having spreads (a model directory's networks all do, or none: Predictor checks)."""
+    first = parts[0][1]
+
+    def gathered(name: str) -> np.ndarray | None:
+        if getattr(first, name) is None:
+            return None
+        out = np.empty((n,) + getattr(first, name).shape[1:])
+        for rows, part in parts:
+            out[rows] = getattr(part, name)
+        return out
+
+    return Predictions(
+        probabilities=gathered("probabilities"),
+        mode_x=gathered("mode_x"),
+        mode_y=gathered("mode_y"),
+        time_s=first.time_s,
+        sigma_x=gathered("sigma_x"),
+        sigma_y=gathered("sigma_y"),
+    )
 
 
 def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort.SessionOptions:
@@ -78,12 +102,19 @@ class PredictionPipeline:
         trajectory_fn: TrajectoryFn,
         default_markings: np.ndarray,
         feature_names: tuple[str, ...] = contract.FEATURE_NAMES,
+        lone: PredictionPipeline | None = None,
     ):
+        """lone: for networks that see the surroundings, the pipeline (without surroundings) that
+        predicts the tracks whose surroundings are unknown instead (`predict`); None: these
+        networks predict every track, lone ones from unknown_surroundings."""
         self._intention_fn = intention_fn
         self._trajectory_fn = trajectory_fn
         self.default_markings = road.validate_markings(default_markings)
         self.time_s = kinematics.longitudinal_integration(contract.HORIZON_STEPS, contract.DT_S)[0]
         self.feature_names = tuple(feature_names)
+        if lone is not None and (not self.uses_surroundings or lone.uses_surroundings or lone.lone is not None):
+            raise ValueError("lone networks go beside networks that see the surroundings, and see none themselves")
+        self.lone = lone
 
     @property
     def uses_surroundings(self) -> bool:
@@ -124,13 +155,50 @@ class PredictionPipeline:
         ValueError); markings: (M,) m, validated; None means the model's own road. neighbours: (N,
         HISTORY_STEPS, N_SURROUNDING) float32, each track's surroundings in its scene, read only by
         a model that uses them (rows of unknown_surroundings for lone tracks); None: every track
-        alone, its surroundings unknown.
+        alone, its surroundings unknown. With lone networks (self.lone), the tracks whose
+        surroundings are unknown are predicted by those, the others by these.
         """
         markings = self.default_markings if markings is None else markings
         x = np.asarray(x, dtype=np.float64)
         lengths = features.history_lengths(x) if np.isnan(x).any() else None
         if lengths is not None and lengths.min() < self.min_history_steps:
             raise ValueError(f"a history of {lengths.min()} steps; this model needs at least {self.min_history_steps}")
+        if self.lone is not None:
+            # A track whose surroundings were not observed (a single-track request) is theirs.
+            unknown = np.ones(len(x), bool) if neighbours is None else surroundings.surroundings_unknown(neighbours)
+            if unknown.all():
+                return self.lone.predict(x, y, markings)
+            if unknown.any():
+                lone_rows, scene_rows = np.flatnonzero(unknown), np.flatnonzero(~unknown)
+                y = np.asarray(y, dtype=np.float64)
+                return interleave(
+                    [
+                        (lone_rows, self.lone.predict(x[lone_rows], y[lone_rows], markings)),
+                        (
+                            scene_rows,
+                            self._predict(
+                                x[scene_rows],
+                                y[scene_rows],
+                                markings,
+                                neighbours[scene_rows],
+                                None if lengths is None else lengths[scene_rows],
+                            ),
+                        ),
+                    ],
+                    len(x),
+                )
+        return self._predict(x, y, markings, neighbours, lengths)
+
+    def _predict(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        markings: np.ndarray,
+        neighbours: np.ndarray | None,
+        lengths: np.ndarray | None,
+    ) -> Predictions:
+        """`predict` on these networks, for every track, checked: x (N, HISTORY_STEPS) float64;
+        lengths (N,) int, each history's steps (features.history_lengths), None if all are whole."""
         tracks = features.smooth_tracks(x, y)
         lane = features.current_lane_of(tracks, markings)
         intentions = np.arange(len(contract.INTENTIONS))
@@ -196,9 +264,10 @@ class PredictionPipeline:
 
 
 class Predictor(PredictionPipeline):
-    """The pipeline on both ONNX sessions of one model directory. `predict` is safe to call from
-    several threads at once (ONNX Runtime sessions are); with one intra-op thread each call runs
-    on its caller's thread, so two calling threads use two cores."""
+    """The pipeline on both ONNX sessions of one model directory, and on its lone networks' if its
+    manifest names them (Manifest.lone_networks, a model directory inside it). `predict` is safe
+    to call from several threads at once (ONNX Runtime sessions are); with one intra-op thread
+    each call runs on its caller's thread, so two calling threads use two cores."""
 
     def __init__(self, model_dir: str | Path, intra_op_threads: int = 1, inter_op_threads: int = 1):
         self.model_dir = Path(model_dir)
@@ -223,11 +292,18 @@ class Predictor(PredictionPipeline):
         else:
             names = [contract.TRAJECTORY_OUTPUT, spread.output]
             trajectory_fn = lambda f: tuple(trajectory.run(names, {contract.TRAJECTORY_INPUT: f}))  # noqa: E731
+        lone = None
+        if self.manifest.lone_networks:
+            lone = Predictor(self.model_dir / self.manifest.lone_networks, intra_op_threads, inter_op_threads)
+            problems = "; ".join(lone_networks_mismatches(self.manifest, lone.manifest))
+            if problems:
+                raise ManifestError(f"{self.model_dir}: lone_networks {self.manifest.lone_networks!r}: {problems}")
         super().__init__(
             lambda f: intention.run([contract.INTENTION_OUTPUT], {contract.INTENTION_INPUT: f})[0],
             trajectory_fn,
             np.asarray(self.manifest.road.markings, dtype=np.float64),
             tuple(self.manifest.contract["features"]),
+            lone,
         )
 
     @property

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from app.core.contract import HORIZON_STEPS, contract_mismatches
+from app.core.contract import HORIZON_STEPS, contract_mismatches, min_history_steps, uses_surroundings
 
 MANIFEST_FILE = "manifest.json"
 INTENTION_FILE = "intention.onnx"
@@ -194,6 +194,20 @@ class Manifest(ModelDescription):
     pytorch_weights: str | None = None
     parity: Parity
     spread: Spread | None = None
+    lone_networks: str | None = Field(
+        default=None,
+        description='a model directory inside this one (its name, e.g. "lone") whose networks, which see no '
+        "surroundings, predict the tracks whose surroundings are unknown (a single-track request without "
+        "context); this directory's networks predict every track of an observed scene",
+    )
+
+    @field_validator("lone_networks")
+    @classmethod
+    def _plain_subdirectory(cls, value: str | None) -> str | None:
+        # A name inside the model directory, so that the directory moves and ships as one.
+        if value is not None and (not value or "/" in value or "\\" in value or value in (".", "..")):
+            raise ValueError(f"must name a directory inside the model directory, got {value!r}")
+        return value
 
     @field_validator("contract")
     @classmethod
@@ -210,6 +224,31 @@ class Manifest(ModelDescription):
     def to_json(self) -> str:
         """The file's text: absent optional parts are left out rather than written as null."""
         return self.model_dump_json(indent=2, exclude_none=True) + "\n"
+
+
+def lone_networks_mismatches(manifest: Manifest, lone: Manifest) -> list[str]:
+    """Why lone (the manifest of manifest.lone_networks) cannot answer for manifest's model: its
+    answers must mean what the model's do (the same spreads, at least as short a history) and it
+    must be what the name says (no surroundings, no lone networks of its own). Empty if it can."""
+    problems = []
+    features, lone_features = manifest.contract["features"], lone.contract["features"]
+    if not uses_surroundings(features):
+        problems.append("the model does not see the surroundings, so no track of it is lone")
+    if uses_surroundings(lone_features):
+        problems.append("the lone networks see the surroundings")
+    if lone.lone_networks:
+        problems.append("the lone networks have lone networks of their own")
+    if min_history_steps(lone_features) > min_history_steps(features):
+        problems.append(
+            f"the lone networks need {min_history_steps(lone_features)} history steps, "
+            f"the model {min_history_steps(features)}"
+        )
+    if (manifest.spread is None) != (lone.spread is None):
+        problems.append("one has spreads and the other not")
+    elif manifest.spread is not None and lone.spread is not None:
+        if (manifest.spread.distribution, manifest.spread.dof) != (lone.spread.distribution, lone.spread.dof):
+            problems.append("their spreads are different distributions")
+    return problems
 
 
 def _one_line(exc: ValidationError) -> str:
@@ -249,4 +288,6 @@ def load_manifest(model_dir: str | Path) -> Manifest:
     for role, name in named.items():
         if not (model_dir / name).is_file():
             raise ManifestError(f"{path}: {role} model file {name!r} is missing")
+    if manifest.lone_networks and not (model_dir / manifest.lone_networks / MANIFEST_FILE).is_file():
+        raise ManifestError(f"{path}: lone_networks {manifest.lone_networks!r} is not a model directory inside it")
     return manifest
