@@ -71,8 +71,10 @@ class StreamClient:
     def __init__(self, service_url: str, road: dict, api_key: str | None = None, every_frame: bool = False):
         """every_frame: ask the service to predict every frame however late (an offline replay,
         which sends ahead of the answers); a live sensor's node leaves it off, so that a frame the
-        service cannot answer in time is skipped (docs/API.md, "Streams first")."""
-        self.url = stream_url(service_url) + ("?every_frame=true" if every_frame else "")
+        service cannot answer in time is skipped (docs/API.md, "Streams first"). Answers are
+        compact (each mode once, no `trajectory` copy of the first): the node reads the modes only,
+        and a 100-vehicle answer is a fifth fewer bytes to render, send and parse."""
+        self.url = stream_url(service_url) + "?compact=true" + ("&every_frame=true" if every_frame else "")
         self.road = road
         self.headers = {"X-API-Key": api_key} if api_key else {}
         self.connects = 0  # connections opened
