@@ -177,8 +177,8 @@ def evaluate(model_dir: str | Path, test_windows, event_windows, events, fit_win
     if ablation is not None:
         ablated = predict_windows(ablation, test_windows)
         trajectories["no_intention"] = (ablated.mode_x[:, contract.KEEP], ablated.mode_y[:, contract.KEEP])
-    # A model that sees the surroundings, also as a lone track (every neighbour slot empty): what a
-    # single-track request, or a sensor that sees nothing else, gets from it.
+    # A model that sees the surroundings, also as a lone track (its surroundings unknown): what a
+    # single-track request without context gets from it (from its lone networks, if it has them).
     lone = predict_windows(predictor, test_windows, alone=True) if predictor.uses_surroundings else None
     if lone is not None:
         trajectories["model_lone"] = best_mode(lone)

@@ -376,8 +376,14 @@ def render(metrics: dict, manifest: Manifest, plots: dict[str, str], command: st
             "",
             "## The same model as a lone track",
             "",
-            "Every window again with every neighbour slot empty, as a single-track request or a sensor that sees "
-            "no other vehicle gets it (`model_lone` in the RMSE tables): change within "
+            "Every window again with its surroundings unknown, as a single-track request without context gets it"
+            + (
+                f", answered by the model's lone networks (`{manifest.lone_networks}/`)"
+                if manifest.lone_networks
+                else ""
+            )
+            + " (`model_lone` in the RMSE tables; a stream frame is observed, so a vehicle alone in one is not "
+            "lone): change within "
             f"{lone['change_detection']['within_s']:g} s macro-F1 {lone['change_detection']['macro_f1']:.3f}, "
             f"intention macro-F1 {lone['intention_macro_f1']:.3f}; changes recognised before the crossing "
             f"{100 * la['recognised_before_crossing']:.1f} %, median {la['median_s']:.2f} s before it.",
