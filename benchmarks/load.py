@@ -311,16 +311,34 @@ def http_wrk(spec: dict[str, Any], bodies: list[bytes]) -> dict[str, Any]:
     }
 
 
+PROBE_PATIENCE_S = 20.0
+"""How long the first, checked request of an HTTP scenario may be refused with 503 before the
+scenario fails: a mixed scenario's streams start at the same time, and the service refuses REST
+that waits behind their frames (docs/API.md, "Streams first")."""
+
+
+def _probe(url: str, body: bytes):
+    """The first request of an HTTP scenario, retried after each 503's Retry-After (within
+    PROBE_PATIENCE_S); the last response."""
+    import httpx
+
+    give_up = time.monotonic() + PROBE_PATIENCE_S
+    while True:
+        r = httpx.post(url, content=body, headers={"content-type": "application/json"}, trust_env=False)
+        if r.status_code != 503 or time.monotonic() > give_up:
+            return r
+        time.sleep(min(float(r.headers.get("retry-after", 1)), 1.0))
+
+
 def run_http(spec: dict[str, Any]) -> dict[str, Any]:
     """spec: url, client (wrk | python), concurrency, tracks_per_request, duration_s, warmup_s,
     markings, seed, world (optional: histories in world coordinates with their road)."""
-    import httpx
 
     n = spec["tracks_per_request"]
     bodies = request_bodies(
         n, spec.get("bodies", 64 if n == 1 else 8), spec["markings"], spec["seed"], spec.get("world", False)
     )
-    r = httpx.post(spec["url"], content=bodies[0], headers={"content-type": "application/json"}, trust_env=False)
+    r = _probe(spec["url"], bodies[0])
     assert r.status_code == 200, f"{spec['url']}: {r.status_code} {r.text[:500]}"
     check_predict_answer(r.content, n)  # full answers, all three modes, before any timing
     result = http_wrk(spec, bodies) if spec["client"] == "wrk" else http_python(spec, bodies)
