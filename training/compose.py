@@ -38,13 +38,13 @@ def compose(scene_dir: str | Path, lone_dir: str | Path, out_dir: str | Path, re
     Raises ValueError naming why the two cannot go together (app.core.manifest.lone_networks_mismatches)."""
     scene_dir, lone_dir, out_dir = Path(scene_dir), Path(lone_dir), Path(out_dir)
     scene, lone = load_manifest(scene_dir), load_manifest(lone_dir)
-    problems = lone_networks_mismatches(scene.model_copy(update={"lone_networks": None}), lone)
+    problems = lone_networks_mismatches(scene, lone)
     if scene.lone_networks:
         problems.insert(0, f"{scene_dir} has lone networks already")
     if problems:
         raise ValueError(f"{lone_dir} cannot be the lone networks of {scene_dir}: {'; '.join(problems)}")
     # Written beside out_dir first and moved into place whole: an interrupted run leaves no
-    # half-made model in the store for the service to find.
+    # half-made model in the store for the service to find (it skips names starting with a dot).
     staging = out_dir.with_name(f".{out_dir.name}.composing")
     if staging.exists():
         shutil.rmtree(staging)
@@ -59,7 +59,7 @@ def compose(scene_dir: str | Path, lone_dir: str | Path, out_dir: str | Path, re
         }
     )
     # The scene networks' training record stays (lone/manifest.json keeps the lone networks'),
-    # with how the two were put together.
+    # with how the two were put together (a test model, untrained, has no record: an empty one).
     training = (
         scene.training.model_dump()
         if scene.training
