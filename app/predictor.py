@@ -45,9 +45,12 @@ class Predictions:
 
 def interleave(parts: list[tuple[np.ndarray, Predictions]], n: int) -> Predictions:
     """One Predictions of n tracks from parts that predicted disjoint rows of them: (rows (K,) int,
-    their K predictions) each, the rows together covering 0 .. n-1. The parts must agree on
-    having spreads (a model directory's networks all do, or none: Predictor checks)."""
+    their K predictions) each, the rows together covering 0 .. n-1. Road-aligned predictions (no
+    rho_xy: app.world turns the joined ones into the world). Parts that disagree on having spreads
+    cannot be joined: ValueError (a model's two sets of networks agree, Predictor checks)."""
     first = parts[0][1]
+    if len({part.sigma_x is None for _, part in parts}) > 1 or any(part.rho_xy is not None for _, part in parts):
+        raise ValueError("predictions joined row by row must all have spreads, or none, and be road-aligned")
 
     def gathered(name: str) -> np.ndarray | None:
         if getattr(first, name) is None:

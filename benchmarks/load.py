@@ -327,7 +327,7 @@ def _probe(url: str, body: bytes):
         r = httpx.post(url, content=body, headers={"content-type": "application/json"}, trust_env=False)
         if r.status_code != 503 or time.monotonic() > give_up:
             return r
-        time.sleep(min(float(r.headers.get("retry-after", 1)), 1.0))
+        time.sleep(max(0.05, min(float(r.headers.get("retry-after", 1)), 1.0)))  # Retry-After 0: not a busy loop
 
 
 def run_http(spec: dict[str, Any]) -> dict[str, Any]:

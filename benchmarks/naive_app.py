@@ -7,7 +7,10 @@ pool) predicts each track in turn, and the response model validates and serialis
 The steps around the networks are app.predictor.PredictionPipeline's, and the stream windows
 app.stream.StreamState's, and it rounds them as app.render does (ANSWER_DECIMALS), so its answers
 are the service's (up to PyTorch vs ONNX Runtime, 1e-4, and the rounding that may tip a value a
-millimetre) and of the same size.
+millimetre) and of the same size. One exception, being naive: it predicts every track alone, its
+surroundings unknown, so a model that sees the surroundings answers a scene's tracks (a request of
+several, a stream frame) as the service answers single-track requests (with its lone networks, if
+it has them), not as the service answers the scene.
 
 Not a straw man: access logging is off (as in `trajpred serve`), inference runs under
 torch.inference_mode on one intra-op thread (as the service's ONNX Runtime sessions: on 2 shared
@@ -42,7 +45,8 @@ STREAM_TRACK_TIMEOUT_S = 1.0
 
 
 def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, Manifest]:
-    """(the pipeline on the model's PyTorch modules, its manifest)."""
+    """(the pipeline on the model's PyTorch modules, and on its lone networks' if it has them; its
+    manifest)."""
     import torch
 
     from training.export import load_pytorch_networks
@@ -64,6 +68,7 @@ def torch_pipeline(model_dir: Path) -> tuple[PredictionPipeline, Manifest]:
         as_function(networks["trajectory"]),
         np.asarray(manifest.road.markings, dtype=np.float64),
         tuple(manifest.contract["features"]),  # the model's inputs (a short-history model has more)
+        torch_pipeline(model_dir / manifest.lone_networks)[0] if manifest.lone_networks else None,
     )
     return pipeline, manifest
 

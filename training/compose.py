@@ -82,7 +82,12 @@ def compose(scene_dir: str | Path, lone_dir: str | Path, out_dir: str | Path, re
         metrics={},
         lone_networks=LONE_DIR,
     )
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    staging.replace(out_dir)
+    if out_dir.exists():  # --force: the old model set aside first, so that out_dir never lacks one
+        retired = out_dir.with_name(f".{out_dir.name}.old")
+        shutil.rmtree(retired, ignore_errors=True)
+        out_dir.rename(retired)
+        staging.rename(out_dir)
+        shutil.rmtree(retired, ignore_errors=True)
+    else:
+        staging.rename(out_dir)
     return out_dir

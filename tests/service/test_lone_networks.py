@@ -13,6 +13,7 @@ import pytest
 from app.core.manifest import ManifestError, load_manifest
 from app.core.surroundings import scene_surroundings, unknown_surroundings
 from app.predictor import Predictor
+from app.scene import Scene
 from training.compose import LONE_DIR, compose
 from training.model_dir import Revision
 
@@ -44,7 +45,7 @@ def lone_only(untrained_short_own_model) -> Predictor:
 
 
 def tracks(n: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 50) x, y m of n vehicles in lanes 1-3 near each other, one with a 2 s history."""
+    """(n, 50) x, y m of n >= 2 vehicles in lanes 1-3 near each other, the second with a 2 s history."""
     k = np.arange(50) * 0.1
     lanes = 1 + np.arange(n) % 3
     x = (lanes[:, None] + 0.4) * LANE_M + 0.03 * np.arange(n)[:, None] * k
@@ -84,16 +85,16 @@ def test_a_batch_of_lone_tracks_and_scene_tracks_is_answered_by_each_in_its_rows
     # As the batcher joins a single-track request's row to a scene's rows in one call.
     x, y = tracks()
     neighbours = scene_surroundings(x, y, MARKINGS)
-    lone_rows = np.array([0, 3])
+    lone_rows = np.array([1, 3])  # track 1 has a 2 s history
     neighbours[lone_rows] = unknown_surroundings(x[lone_rows], MARKINGS)
-    scene_rows = np.array([1, 2])
+    scene_rows = np.array([0, 2])
     got = composed.predict(x, y, MARKINGS, neighbours)
     assert_same(got, lone_only.predict(x[lone_rows], y[lone_rows]), lone_rows)
     assert_same(got, scene_only.predict(x[scene_rows], y[scene_rows], MARKINGS, neighbours[scene_rows]), scene_rows)
 
 
 def test_the_service_answers_a_single_track_request_with_the_lone_networks(
-    make_client, make_history, composed, lone_only
+    make_client, make_history, composed, lone_only, scene_only
 ):
     client = make_client(served=composed)
     track = make_history(lane=2)
@@ -107,11 +108,24 @@ def test_the_service_answers_a_single_track_request_with_the_lone_networks(
     beside = {"track_id": "b", "x": [v + LANE_M for v in track["x"]], "y": [v + 5.0 for v in track["y"]]}
     r = client.post("/v1/predict", json={"tracks": [{"track_id": "a", **track}], "context": [beside]})
     assert r.status_code == 200, r.text
-    assert r.json()["predictions"][0]["trajectory"]["y"] != answer["trajectory"]["y"]
+    scene = Scene(
+        ("a",), np.array([track["x"]]), np.array([track["y"]]), None, np.array([beside["x"]]), np.array([beside["y"]])
+    )
+    want = scene_only.predict_scene(scene)
+    best = int(want.best[0])
+    np.testing.assert_allclose(r.json()["predictions"][0]["trajectory"]["y"], want.mode_y[0, best], atol=1e-3)
+
+
+def test_a_vehicle_alone_in_a_sensor_frame_is_a_scene_s_not_lone(composed, scene_only, lone_only):
+    # A stream frame is all the sensor sees: a vehicle alone in it is alone on the road, observed.
+    x, y = (v[:1] for v in tracks())
+    frame = Scene(("a",), x, y, sensor_frame=True)
+    assert_same(composed.predict_scene(frame), scene_only.predict_scene(frame))
+    assert not np.array_equal(composed.predict_scene(frame).mode_y, lone_only.predict(x, y).mode_y)
 
 
 def test_what_cannot_be_lone_networks_is_refused_naming_why(
-    tmp_path, untrained_short_model, untrained_short_own_model, untrained_model
+    tmp_path, untrained_short_model, untrained_short_own_model, untrained_model, composed_dir
 ):
     with pytest.raises(ValueError, match="the model does not see the surroundings"):
         compose(untrained_short_own_model[0], untrained_short_own_model[0], tmp_path / "a" / "1", REVISION, "")
@@ -120,7 +134,17 @@ def test_what_cannot_be_lone_networks_is_refused_naming_why(
     # untrained_model: 50-step histories, no spreads.
     with pytest.raises(ValueError, match="need 50 history steps, the model 10.*one has spreads and the other not"):
         compose(untrained_short_model[0], untrained_model[0], tmp_path / "c" / "1", REVISION, "")
-    assert not any((tmp_path / name).exists() for name in "abc")  # nothing half-written
+    # Lone networks of their own; spreads of another distribution (a Student-t lone model).
+    with pytest.raises(ValueError, match="the lone networks see the surroundings.*lone networks of their own"):
+        compose(untrained_short_model[0], composed_dir, tmp_path / "d" / "1", REVISION, "")
+    student_t = tmp_path / "student_t"
+    shutil.copytree(untrained_short_own_model[0], student_t)
+    manifest = json.loads((student_t / "manifest.json").read_text())
+    manifest["spread"]["calibration"] = {"distribution": "student_t", "dof_x": [4.0] * 50, "dof_y": [4.0] * 50}
+    (student_t / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="their spreads are different distributions"):
+        compose(untrained_short_model[0], student_t, tmp_path / "e" / "1", REVISION, "")
+    assert not any((tmp_path / name).exists() for name in "abcde")  # nothing half-written
 
 
 def test_a_manifest_naming_lone_networks_outside_or_missing_is_refused(tmp_path, composed_dir):
