@@ -75,6 +75,12 @@ def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort
 
     Spinning is off: with two intra-op threads spinning, single-track calls showed p99 spikes of
     several ms on the 2-core machines this runs on; one thread, or spinning off, avoided them.
+
+    Memory patterns are off: ORT plans and keeps one block per input shape it has seen, and the
+    batch size of every call differs (tracks per request, per frame, per edge lane). One process of
+    `dual_lstm/12` after batches of 1 to 200 tracks: 191 against 251 MB RSS, a 200-track scene 87
+    against 86.5 ms, a single track 0.845 against 0.834 ms (`dual_lstm/9`: 166 against 168 MB;
+    docs/PERFORMANCE.md).
     """
     # A prediction service sends nothing anywhere: ORT's usage telemetry is off, on any host.
     ort.disable_telemetry_events()
@@ -82,6 +88,7 @@ def session_options(intra_op_threads: int = 1, inter_op_threads: int = 1) -> ort
     options.intra_op_num_threads = intra_op_threads
     options.inter_op_num_threads = inter_op_threads
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.enable_mem_pattern = False
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.add_session_config_entry("session.inter_op.allow_spinning", "0")
