@@ -17,7 +17,7 @@ from pathlib import Path
 
 from app.core.manifest import load_manifest, lone_networks_mismatches
 from training.export import update_manifest
-from training.model_dir import Revision
+from training.model_dir import Revision, move_into_place
 
 LONE_DIR = "lone"
 """Where the lone networks go inside the composed directory (Manifest.lone_networks)."""
@@ -82,12 +82,5 @@ def compose(scene_dir: str | Path, lone_dir: str | Path, out_dir: str | Path, re
         metrics={},
         lone_networks=LONE_DIR,
     )
-    if out_dir.exists():  # --force: the old model set aside first, so that out_dir never lacks one
-        retired = out_dir.with_name(f".{out_dir.name}.old")
-        shutil.rmtree(retired, ignore_errors=True)
-        out_dir.rename(retired)
-        staging.rename(out_dir)
-        shutil.rmtree(retired, ignore_errors=True)
-    else:
-        staging.rename(out_dir)
+    move_into_place(staging, out_dir)
     return out_dir

@@ -31,6 +31,7 @@ from app.core.manifest import (
     Spread,
     load_manifest,
 )
+from training.model_dir import move_into_place
 from training.models import IntentionNet, TrajectoryNet, WithSpreads
 
 PYTORCH_FILE = "pytorch_state.pt"
@@ -173,14 +174,7 @@ def write_model_dir(
         )
         (staging / MANIFEST_FILE).write_text(manifest.to_json())
         load_manifest(staging)  # the service's own check, before anything is moved into place
-        if out_dir.exists():
-            retired = out_dir.with_name(f".{out_dir.name}.old")
-            shutil.rmtree(retired, ignore_errors=True)
-            out_dir.rename(retired)
-            staging.rename(out_dir)
-            shutil.rmtree(retired, ignore_errors=True)
-        else:
-            staging.rename(out_dir)
+        move_into_place(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

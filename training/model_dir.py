@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,3 +100,17 @@ def choose_out_dir(
             "commit them first (a shipped model names the commit that made it), or pass --allow-dirty"
         )
     return out_dir
+
+
+def move_into_place(staging: Path, out_dir: Path) -> None:
+    """Moves a finished model directory from staging to out_dir. An existing out_dir (--force) is
+    set aside first and removed after, so that out_dir never lacks a whole model; names starting
+    with a dot, as the set-aside one, are skipped by the store (app.settings)."""
+    if out_dir.exists():
+        retired = out_dir.with_name(f".{out_dir.name}.old")
+        shutil.rmtree(retired, ignore_errors=True)
+        out_dir.rename(retired)
+        staging.rename(out_dir)
+        shutil.rmtree(retired, ignore_errors=True)
+    else:
+        staging.rename(out_dir)
