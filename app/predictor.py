@@ -173,31 +173,24 @@ class PredictionPipeline:
         lengths = features.history_lengths(x) if np.isnan(x).any() else None
         if lengths is not None and lengths.min() < self.min_history_steps:
             raise ValueError(f"a history of {lengths.min()} steps; this model needs at least {self.min_history_steps}")
-        if self.lone is not None:
-            # A track whose surroundings were not observed (a single-track request) is theirs.
-            unknown = np.ones(len(x), bool) if neighbours is None else surroundings.surroundings_unknown(neighbours)
-            if unknown.all():
-                return self.lone.predict(x, y, markings)
-            if unknown.any():
-                lone_rows, scene_rows = np.flatnonzero(unknown), np.flatnonzero(~unknown)
-                y = np.asarray(y, dtype=np.float64)
-                return interleave(
-                    [
-                        (lone_rows, self.lone.predict(x[lone_rows], y[lone_rows], markings)),
-                        (
-                            scene_rows,
-                            self._predict(
-                                x[scene_rows],
-                                y[scene_rows],
-                                markings,
-                                neighbours[scene_rows],
-                                None if lengths is None else lengths[scene_rows],
-                            ),
-                        ),
-                    ],
-                    len(x),
-                )
-        return self._predict(x, y, markings, neighbours, lengths)
+        if self.lone is None:
+            return self._predict(x, y, markings, neighbours, lengths)
+        # A track whose surroundings were not observed (a single-track request) is the lone networks';
+        # their minimum history is at most this model's (Predictor checks), so the check above holds.
+        unknown = np.ones(len(x), bool) if neighbours is None else surroundings.surroundings_unknown(neighbours)
+        if unknown.all():
+            return self.lone._predict(x, y, markings, None, lengths)
+        if not unknown.any():
+            return self._predict(x, y, markings, neighbours, lengths)
+        y = np.asarray(y, dtype=np.float64)
+        lone_rows, scene_rows = np.flatnonzero(unknown), np.flatnonzero(~unknown)
+
+        def lengths_of(rows: np.ndarray) -> np.ndarray | None:
+            return None if lengths is None else lengths[rows]
+
+        lone = self.lone._predict(x[lone_rows], y[lone_rows], markings, None, lengths_of(lone_rows))
+        scene = self._predict(x[scene_rows], y[scene_rows], markings, neighbours[scene_rows], lengths_of(scene_rows))
+        return interleave([(lone_rows, lone), (scene_rows, scene)], len(x))
 
     def _predict(
         self,
