@@ -66,7 +66,7 @@ def test_predictions_from_the_50th_frame_on_warming_up_before(client, predictor)
                 np.testing.assert_allclose(got["trajectory"]["y"], want.mode_y[0, best], atol=ROUNDING_M)
 
 
-def test_a_dropped_track_stops_being_predicted_and_warms_up_again(make_client):
+def test_a_dropped_track_stops_being_predicted_and_warms_up_again(make_client, wait_until):
     client = make_client(stream_track_timeout_s=1.0)
     with client.websocket_connect("/v1/stream") as ws:
         for k in range(50):
@@ -80,8 +80,10 @@ def test_a_dropped_track_stops_being_predicted_and_warms_up_again(make_client):
         answer = send(ws, frame(62, "ab"))
         assert [p["track_id"] for p in answer["predictions"]] == ["a"]
         assert answer["warming_up"] == ["b"]  # its window was dropped with it
-    assert "trajpred_stream_tracks 0.0" in client.get("/metrics").text
-    assert "trajpred_open_streams 0.0" in client.get("/metrics").text
+    # The server ends the connection after the client has closed it (its reader task sees the
+    # close, then the handler counts the tracks out): the gauges reach 0 soon after, not at once.
+    wait_until(lambda: "trajpred_stream_tracks 0.0" in client.get("/metrics").text)
+    wait_until(lambda: "trajpred_open_streams 0.0" in client.get("/metrics").text)
 
 
 def test_a_short_gap_keeps_the_window(client, predictor):
